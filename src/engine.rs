@@ -1,0 +1,447 @@
+//! The simulation pipeline: schedules, system sets, the engine's resources
+//! and systems, and [`SimulationPlugin`] that wires them together.
+//!
+//! One step of [`SimStep`] runs, in this order (declared once, in
+//! [`SimulationPlugin`]):
+//! [`RebuildNeighbours`](SimulationSystems::RebuildNeighbours) →
+//! [`ContactForces`](SimulationSystems::ContactForces) →
+//! [`Integrate`](SimulationSystems::Integrate) →
+//! [`Divide`](SimulationSystems::Divide) →
+//! [`Measure`](SimulationSystems::Measure).
+//! The measure stage runs the [`Observe`] schedule at output frames only.
+
+use crate::components::{GrowthRate, Length, Orientation, Population, Position};
+use crate::growth::{SimClock, SimFailure, divide_cells};
+use crate::integrate::{ActiveStepper, Dynamics};
+use crate::mechanics::{ContactForces, ContactLaw};
+use crate::neighbours::{CellState, NeighbourGrid};
+use crate::params::Physics;
+use bevy_app::{App, Plugin};
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings, ScheduleLabel, SingleThreadedExecutor};
+use bevy_tasks::{TaskPool, TaskPoolBuilder};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// One simulation step.
+#[derive(ScheduleLabel, Debug, Clone, PartialEq, Eq, Hash)]
+pub struct SimStep;
+
+/// One output frame: measurements and writing. Run by the measure stage when a frame is due.
+#[derive(ScheduleLabel, Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Observe;
+
+/// The stages of a step, in order.
+#[derive(SystemSet, Debug, Clone, PartialEq, Eq, Hash)]
+pub enum SimulationSystems {
+    /// Pack the cells and rebuild the neighbour grid.
+    RebuildNeighbours,
+    /// Evaluate the contact forces and torques.
+    ContactForces,
+    /// Advance positions, angles and lengths by one step.
+    Integrate,
+    /// Divide cells that reached their division length.
+    Divide,
+    /// Check the stop condition and run [`Observe`] at output frames.
+    Measure,
+}
+
+/// The stages of an output frame, in order.
+#[derive(SystemSet, Debug, Clone, PartialEq, Eq, Hash)]
+pub enum ObserveSystems {
+    /// Pack the frame's cells and start the frame's record.
+    Begin,
+    /// Compute measurements into the frame's record.
+    Compute,
+    /// Write the record, snapshots and lineage.
+    Write,
+}
+
+/// Worker threads for the force kernel.
+#[derive(Resource)]
+pub struct Workers {
+    /// The pool; `None` when running on one thread.
+    pub pool: Option<TaskPool>,
+    /// Total threads, the calling thread included.
+    pub threads: usize,
+}
+
+impl Workers {
+    /// Workers for `threads` threads in total (the calling thread helps, so the pool has one fewer).
+    pub fn new(threads: usize) -> Self {
+        let threads = threads.max(1);
+        let pool = (threads > 1).then(|| {
+            TaskPoolBuilder::new()
+                .num_threads(threads - 1)
+                .thread_name("colony-worker".into())
+                .build()
+        });
+        Self { pool, threads }
+    }
+}
+
+/// The contact law of the run, as a resource.
+#[derive(Resource, Clone, Copy, Debug)]
+pub struct Law(pub ContactLaw);
+
+/// Wall time spent in each stage since the last frame.
+#[derive(Resource, Default, Clone, Debug)]
+pub struct StageTimes {
+    /// Packing and grid rebuild.
+    pub grid: Duration,
+    /// Force kernel.
+    pub forces: Duration,
+    /// Integration and write-back.
+    pub integrate: Duration,
+    /// Division.
+    pub divide: Duration,
+    /// Measurement and output.
+    pub measure: Duration,
+    /// Steps since the last frame.
+    pub steps: u64,
+    /// Cell-steps since the last frame.
+    pub cell_steps: u64,
+    /// Force evaluations since the last frame.
+    pub evaluations: u64,
+}
+
+/// When to stop.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+pub struct StopRule {
+    /// Stop once the colony has at least this many cells.
+    pub cells: Option<usize>,
+    /// Stop once `t` (time units) reaches this.
+    pub time: Option<f64>,
+}
+
+/// Output frame timing.
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub struct FrameClock {
+    /// Time between frames, in time units.
+    pub interval: f64,
+    /// Index of the next frame to write.
+    pub next: u64,
+    /// A snapshot is written every this many frames (0: only the last frame).
+    pub snapshot_every: u64,
+}
+
+impl FrameClock {
+    /// Time of frame `k`.
+    pub fn time_of(&self, k: u64) -> f64 {
+        k as f64 * self.interval
+    }
+}
+
+/// Run state as the runner sees it.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RunStatus {
+    /// Keep stepping.
+    #[default]
+    Running,
+    /// The stop condition was reached (the last frame has been written).
+    Finished,
+    /// Interrupted by the user (the last frame has been written).
+    Interrupted,
+}
+
+/// Set from a signal handler to ask the run to stop after the current step.
+#[derive(Resource, Clone, Default, Debug)]
+pub struct InterruptFlag(pub Arc<AtomicBool>);
+
+/// What the current frame is.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameInfo {
+    /// Frame index (0-based).
+    pub index: u64,
+    /// Whether this frame writes a snapshot.
+    pub snapshot: bool,
+    /// Whether this is the run's last frame.
+    pub last: bool,
+}
+
+/// The frame's cells, packed, with a grid over them, for every measurement of the frame.
+#[derive(Resource, Default)]
+pub struct FrameCells {
+    /// Packed cells in ECS order.
+    pub state: CellState,
+    /// Grid over them.
+    pub grid: NeighbourGrid,
+}
+
+/// Number of cells after the current step's divisions.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CellCount(pub usize);
+
+/// The components the neighbour stage packs, as a query.
+pub type PackQuery<'w, 's> = Query<
+    'w,
+    's,
+    (
+        Entity,
+        &'static Position,
+        &'static Orientation,
+        &'static Length,
+        Option<&'static GrowthRate>,
+        &'static Population,
+    ),
+>;
+
+/// Pack every cell into `state` (ECS query order).
+pub fn pack_cells(cells: &PackQuery, state: &mut CellState) {
+    state.clear();
+    for (e, p, o, l, g, pop) in cells {
+        state.push(e, p.0, o.0, l.0, g.map_or(0.0, |g| g.0), pop.0);
+    }
+}
+
+/// Pack the cells and rebuild the neighbour grid.
+pub fn rebuild_neighbour_grid(
+    cells: PackQuery,
+    mut state: ResMut<CellState>,
+    mut grid: ResMut<NeighbourGrid>,
+    physics: Res<Physics>,
+    mut times: ResMut<StageTimes>,
+    mut failure: ResMut<SimFailure>,
+    mut count: ResMut<CellCount>,
+) {
+    let start = Instant::now();
+    pack_cells(&cells, &mut state);
+    count.0 = state.len();
+    if let Err(e) = grid.rebuild(&state, physics.width) {
+        failure.0.get_or_insert(e.to_string());
+    }
+    times.grid += start.elapsed();
+}
+
+/// Evaluate the contact forces on the current grid.
+pub fn apply_contact_forces(
+    grid: Res<NeighbourGrid>,
+    law: Res<Law>,
+    workers: Res<Workers>,
+    mut forces: ResMut<ContactForces>,
+    mut times: ResMut<StageTimes>,
+) {
+    let start = Instant::now();
+    forces.compute(&grid, &law.0, workers.pool.as_ref());
+    times.forces += start.elapsed();
+}
+
+/// Advance the packed state with the run's stepper and write it back to the cells.
+#[allow(clippy::too_many_arguments)]
+pub fn integrate_cells(
+    mut state: ResMut<CellState>,
+    forces: Res<ContactForces>,
+    physics: Res<Physics>,
+    law: Res<Law>,
+    workers: Res<Workers>,
+    mut stepper: ResMut<ActiveStepper>,
+    mut clock: ResMut<SimClock>,
+    mut cells: Query<(Entity, &mut Position, &mut Orientation, &mut Length)>,
+    mut times: ResMut<StageTimes>,
+    mut failure: ResMut<SimFailure>,
+) {
+    if failure.0.is_some() {
+        return;
+    }
+    let start = Instant::now();
+    let mut dynamics = Dynamics::new(&physics, &law.0, workers.pool.as_ref(), &forces);
+    let report = match stepper.0.step(&mut state, &mut dynamics, f64::INFINITY) {
+        Ok(r) => r,
+        Err(e) => {
+            failure.0 = Some(e.message);
+            return;
+        }
+    };
+    if let Some(i) = (0..state.len()).find(|&i| {
+        !(state.pos[i].is_finite() && state.theta[i].is_finite() && state.len[i].is_finite())
+    }) {
+        failure.0 = Some(format!(
+            "cell {i} left the finite range after step {} (dt = {})",
+            clock.step + 1,
+            report.dt
+        ));
+        return;
+    }
+    // Write back. The query visits cells in the order they were packed, so
+    // this is a linear pass; a mismatch (never expected) falls back to lookups.
+    let mut in_order = true;
+    for (i, (e, mut p, mut o, mut l)) in cells.iter_mut().enumerate() {
+        if state.entity.get(i) != Some(&e) {
+            in_order = false;
+            break;
+        }
+        p.0 = state.pos[i];
+        o.0 = state.theta[i];
+        l.0 = state.len[i];
+    }
+    if !in_order {
+        for i in 0..state.len() {
+            if let Ok((_, mut p, mut o, mut l)) = cells.get_mut(state.entity[i]) {
+                p.0 = state.pos[i];
+                o.0 = state.theta[i];
+                l.0 = state.len[i];
+            }
+        }
+    }
+    clock.advance(report.dt);
+    times.steps += 1;
+    times.cell_steps += state.len() as u64;
+    times.evaluations += report.evaluations as u64;
+    times.integrate += start.elapsed();
+}
+
+/// Time the division stage (wraps [`divide_cells`]'s cost into [`StageTimes`]).
+fn start_divide_timer(mut timer: ResMut<DivideTimer>) {
+    timer.0 = Some(Instant::now());
+}
+
+fn stop_divide_timer(mut timer: ResMut<DivideTimer>, mut times: ResMut<StageTimes>) {
+    if let Some(t) = timer.0.take() {
+        times.divide += t.elapsed();
+    }
+}
+
+#[derive(Resource, Default)]
+struct DivideTimer(Option<Instant>);
+
+/// Decide whether the run stops and whether this step writes a frame; run [`Observe`] if so.
+pub fn run_observers(world: &mut World) {
+    let start = Instant::now();
+    let clock = *world.resource::<SimClock>();
+    let stop = *world.resource::<StopRule>();
+    let frames = *world.resource::<FrameClock>();
+    let failed = world.resource::<SimFailure>().0.is_some();
+    let interrupted = world.resource::<InterruptFlag>().0.load(Ordering::Relaxed);
+    let n_now = world.resource::<CellCount>().0;
+    let reached = stop.cells.is_some_and(|c| n_now >= c)
+        || stop.time.is_some_and(|t| clock.t >= t * (1.0 - 1e-12));
+    let last = reached || interrupted || failed;
+    let due = clock.t >= frames.time_of(frames.next) * (1.0 - 1e-12) - 1e-12;
+    if due || last {
+        world.resource_mut::<StageTimes>().measure += start.elapsed();
+        let start = Instant::now();
+        write_frame(world, last);
+        world.resource_mut::<StageTimes>().measure += start.elapsed();
+        crate::output::write_timing_row(world);
+    } else {
+        world.resource_mut::<StageTimes>().measure += start.elapsed();
+    }
+    if reached {
+        *world.resource_mut::<RunStatus>() = RunStatus::Finished;
+    } else if interrupted {
+        *world.resource_mut::<RunStatus>() = RunStatus::Interrupted;
+    }
+}
+
+/// Run [`Observe`] for the next frame now (`last`: the run's final frame).
+pub fn write_frame(world: &mut World, last: bool) {
+    let mut frames = world.resource_mut::<FrameClock>();
+    let index = frames.next;
+    frames.next += 1;
+    let snapshot =
+        last || (frames.snapshot_every > 0 && index.is_multiple_of(frames.snapshot_every));
+    *world.resource_mut::<FrameInfo>() = FrameInfo {
+        index,
+        snapshot,
+        last,
+    };
+    world.run_schedule(Observe);
+}
+
+/// Pack the frame's cells and build a grid over them.
+pub fn pack_frame_cells(
+    cells: PackQuery,
+    mut frame: ResMut<FrameCells>,
+    physics: Res<Physics>,
+    mut failure: ResMut<SimFailure>,
+) {
+    let frame = &mut *frame;
+    pack_cells(&cells, &mut frame.state);
+    if let Err(e) = frame.grid.rebuild(&frame.state, physics.width) {
+        failure.0.get_or_insert(e.to_string());
+    }
+}
+
+/// The engine: resources, the step schedule and the observe schedule.
+pub struct SimulationPlugin {
+    /// Total worker threads for the force kernel.
+    pub threads: usize,
+}
+
+impl Default for SimulationPlugin {
+    fn default() -> Self {
+        Self { threads: 1 }
+    }
+}
+
+/// Schedule settings that make any ambiguous system order an error.
+pub fn strict_settings() -> ScheduleBuildSettings {
+    ScheduleBuildSettings {
+        ambiguity_detection: LogLevel::Error,
+        ..Default::default()
+    }
+}
+
+impl Plugin for SimulationPlugin {
+    fn build(&self, app: &mut App) {
+        // The stages run in a chain, so a multi-threaded executor would only
+        // add wake-ups; parallelism lives inside the force kernel instead.
+        let mut step = Schedule::new(SimStep);
+        step.set_build_settings(strict_settings())
+            .set_executor(SingleThreadedExecutor::new());
+        let mut observe = Schedule::new(Observe);
+        observe
+            .set_build_settings(strict_settings())
+            .set_executor(SingleThreadedExecutor::new());
+        app.add_schedule(step)
+            .add_schedule(observe)
+            .insert_resource(Workers::new(self.threads))
+            .init_resource::<CellState>()
+            .init_resource::<NeighbourGrid>()
+            .init_resource::<ContactForces>()
+            .init_resource::<SimClock>()
+            .init_resource::<SimFailure>()
+            .init_resource::<StageTimes>()
+            .init_resource::<RunStatus>()
+            .init_resource::<InterruptFlag>()
+            .init_resource::<FrameInfo>()
+            .init_resource::<FrameCells>()
+            .init_resource::<DivideTimer>()
+            .init_resource::<CellCount>()
+            .init_resource::<crate::growth::Births>()
+            .configure_sets(
+                SimStep,
+                (
+                    SimulationSystems::RebuildNeighbours,
+                    SimulationSystems::ContactForces,
+                    SimulationSystems::Integrate,
+                    SimulationSystems::Divide,
+                    SimulationSystems::Measure,
+                )
+                    .chain(),
+            )
+            .configure_sets(
+                Observe,
+                (
+                    ObserveSystems::Begin,
+                    ObserveSystems::Compute,
+                    ObserveSystems::Write,
+                )
+                    .chain(),
+            )
+            .add_systems(
+                SimStep,
+                (
+                    rebuild_neighbour_grid.in_set(SimulationSystems::RebuildNeighbours),
+                    apply_contact_forces.in_set(SimulationSystems::ContactForces),
+                    integrate_cells.in_set(SimulationSystems::Integrate),
+                    (start_divide_timer, divide_cells, stop_divide_timer)
+                        .chain()
+                        .in_set(SimulationSystems::Divide),
+                    run_observers.in_set(SimulationSystems::Measure),
+                ),
+            )
+            .add_systems(Observe, pack_frame_cells.in_set(ObserveSystems::Begin));
+    }
+}

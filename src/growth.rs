@@ -1,0 +1,318 @@
+//! Growth and division.
+//!
+//! A cell of population `X` divides when `l ≥ L_X` into two daughters of
+//! length `l/2` centred at `r ∓ (l/4) n̂`, with the parent's orientation, so
+//! they touch cap to cap and total length is conserved. Daughter rates are
+//! drawn uniformly from `[g_X/2, 3g_X/2]` by a generator seeded from the run
+//! seed and the parent's id alone ([`cell_rng`]), so the lineage tree does
+//! not depend on threads, step size or method.
+
+use crate::components::{CellId, GrowthRate, Length, Orientation, Population, Position};
+use crate::params::{Populations, RateRedraw};
+use bevy_ecs::prelude::*;
+use glam::DVec2;
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+/// The run's seed, as a resource.
+#[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RunSeed(pub u64);
+
+/// Random streams of a cell's generator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u64)]
+pub enum Stream {
+    /// The initial elongation rate of a cell placed by a scenario.
+    InitialRate = 1,
+    /// The daughters' rates at the cell's division.
+    Division = 2,
+}
+
+/// SplitMix64 finaliser: a bijective mix of 64 bits.
+#[inline]
+pub fn mix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The generator for `stream` of the cell with `id` in a run seeded with `seed`.
+pub fn cell_rng(seed: u64, id: u64, stream: Stream) -> Pcg64Mcg {
+    Pcg64Mcg::seed_from_u64(mix64(mix64(seed ^ mix64(id)) ^ stream as u64))
+}
+
+/// A rate drawn uniformly from `[g/2, 3g/2]`.
+pub fn draw_rate(rng: &mut Pcg64Mcg, mean: f64) -> f64 {
+    mean * rng.random_range(0.5..1.5)
+}
+
+/// One daughter of a division.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Daughter {
+    /// Id (see [`CellId`]).
+    pub id: u64,
+    /// Centre.
+    pub pos: DVec2,
+    /// Length `l/2`.
+    pub len: f64,
+    /// Elongation rate.
+    pub rate: f64,
+}
+
+/// Why a cell could not divide.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DivisionError(pub String);
+
+/// A cell about to divide.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Mother {
+    /// Id (see [`CellId`]).
+    pub id: u64,
+    /// Centre.
+    pub pos: DVec2,
+    /// Axis angle.
+    pub theta: f64,
+    /// Length `l`.
+    pub len: f64,
+    /// Elongation rate.
+    pub rate: f64,
+}
+
+/// The two daughters of `mother`, whose population has mean rate `mean_rate`.
+pub fn divide(
+    seed: u64,
+    mother: &Mother,
+    mean_rate: f64,
+    redraw: RateRedraw,
+) -> Result<[Daughter; 2], DivisionError> {
+    let Mother {
+        id,
+        pos,
+        theta,
+        len,
+        rate,
+    } = *mother;
+    let (id0, id1) = CellId::daughter_ids(id).ok_or_else(|| {
+        DivisionError(format!(
+            "cell {id} reached the lineage depth limit of {} generations below its root",
+            crate::components::PATH_BITS - 1
+        ))
+    })?;
+    let mut rng = cell_rng(seed, id, Stream::Division);
+    let (r0, r1) = match redraw {
+        RateRedraw::BothDaughters => {
+            let a = draw_rate(&mut rng, mean_rate);
+            (a, draw_rate(&mut rng, mean_rate))
+        }
+        RateRedraw::OneDaughter => (rate, draw_rate(&mut rng, mean_rate)),
+    };
+    let axis = DVec2::new(theta.cos(), theta.sin());
+    let offset = 0.25 * len * axis;
+    let half = 0.5 * len;
+    Ok([
+        Daughter {
+            id: id0,
+            pos: pos - offset,
+            len: half,
+            rate: r0,
+        },
+        Daughter {
+            id: id1,
+            pos: pos + offset,
+            len: half,
+            rate: r1,
+        },
+    ])
+}
+
+/// A cell born during the run, waiting to be written to `lineage.csv`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Birth {
+    /// The cell's id.
+    pub id: u64,
+    /// Its parent's id (`None` for a root).
+    pub parent: Option<u64>,
+    /// Its population.
+    pub population: u16,
+    /// Birth time in time units.
+    pub born: f64,
+}
+
+/// Births not yet written out.
+#[derive(Resource, Default, Debug)]
+pub struct Births(pub Vec<Birth>);
+
+/// Set when a system hits an error the run cannot continue past.
+#[derive(Resource, Default, Debug)]
+pub struct SimFailure(pub Option<String>);
+
+/// The simulation clock.
+#[derive(Resource, Default, Clone, Copy, Debug, PartialEq)]
+pub struct SimClock {
+    /// Time in time units since `t = 0`.
+    pub t: f64,
+    /// Steps taken.
+    pub step: u64,
+    /// Size of the last step.
+    pub last_dt: f64,
+    /// Compensation term of the Kahan–Babuška sum of step sizes in `t`.
+    pub t_compensation: f64,
+}
+
+impl SimClock {
+    /// Advance by one step of `dt`, summing times with compensation so that
+    /// `t` after `k` steps of `dt` is the correctly rounded `k · dt`.
+    pub fn advance(&mut self, dt: f64) {
+        let sum = self.t + dt;
+        if self.t.abs() >= dt.abs() {
+            self.t_compensation += (self.t - sum) + dt;
+        } else {
+            self.t_compensation += (dt - sum) + self.t;
+        }
+        self.t = sum;
+        // Fold the compensation in, keeping t the best estimate.
+        let corrected = self.t + self.t_compensation;
+        self.t_compensation -= corrected - self.t;
+        self.t = corrected;
+        self.step += 1;
+        self.last_dt = dt;
+    }
+}
+
+/// Divide every growing cell that reached its population's division length.
+/// The mother's entity becomes the first daughter; the second is spawned.
+#[allow(clippy::type_complexity, clippy::too_many_arguments)]
+pub fn divide_cells(
+    mut commands: Commands,
+    mut cells: Query<(
+        &mut Position,
+        &Orientation,
+        &mut Length,
+        &mut GrowthRate,
+        &Population,
+        &mut CellId,
+    )>,
+    populations: Res<Populations>,
+    seed: Res<RunSeed>,
+    clock: Res<SimClock>,
+    mut births: ResMut<Births>,
+    mut failure: ResMut<SimFailure>,
+    mut count: ResMut<crate::engine::CellCount>,
+) {
+    for (mut pos, theta, mut len, mut rate, pop, mut id) in &mut cells {
+        let info = populations.get(pop.0);
+        if len.0 < info.division_length {
+            continue;
+        }
+        let mean = info.mean_rate.unwrap_or(rate.0);
+        let mother = Mother {
+            id: id.id,
+            pos: pos.0,
+            theta: theta.0,
+            len: len.0,
+            rate: rate.0,
+        };
+        let daughters = match divide(seed.0, &mother, mean, populations.redraw) {
+            Ok(d) => d,
+            Err(e) => {
+                failure.0.get_or_insert(e.0);
+                return;
+            }
+        };
+        let parent = id.id;
+        let [d0, d1] = daughters;
+        pos.0 = d0.pos;
+        len.0 = d0.len;
+        rate.0 = d0.rate;
+        *id = CellId {
+            id: d0.id,
+            parent: Some(parent),
+            born: clock.t,
+        };
+        commands.spawn((
+            Position(d1.pos),
+            Orientation(theta.0),
+            Length(d1.len),
+            GrowthRate(d1.rate),
+            *pop,
+            CellId {
+                id: d1.id,
+                parent: Some(parent),
+                born: clock.t,
+            },
+        ));
+        count.0 += 1;
+        for d in [d0, d1] {
+            births.0.push(Birth {
+                id: d.id,
+                parent: Some(parent),
+                population: pop.0,
+                born: clock.t,
+            });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn division_conserves_length_and_daughters_touch() {
+        let id = CellId::root_id(0);
+        let (pos, theta, len) = (DVec2::new(3.0, -2.0), 0.7, 10.0003);
+        let m = Mother {
+            id,
+            pos,
+            theta,
+            len,
+            rate: 5e-4,
+        };
+        let [a, b] = divide(9, &m, 5e-4, RateRedraw::BothDaughters).unwrap();
+        assert_eq!(a.len + b.len, len);
+        let axis = DVec2::new(theta.cos(), theta.sin());
+        // Tips facing each other: a's front tip and b's back tip coincide at r.
+        let a_front = a.pos + 0.5 * a.len * axis;
+        let b_back = b.pos - 0.5 * b.len * axis;
+        assert!((a_front - pos).length() < 1e-12);
+        assert!((b_back - pos).length() < 1e-12);
+        for r in [a.rate, b.rate] {
+            assert!((2.5e-4..7.5e-4).contains(&r));
+        }
+        assert_ne!(a.rate, b.rate);
+    }
+
+    #[test]
+    fn draws_depend_only_on_seed_and_id() {
+        let id = CellId::root_id(4);
+        let m = Mother {
+            id,
+            pos: DVec2::ZERO,
+            theta: 0.0,
+            len: 2.0,
+            rate: 0.8,
+        };
+        let run = |seed| divide(seed, &m, 1.0, RateRedraw::BothDaughters).unwrap();
+        assert_eq!(run(1), run(1));
+        assert_ne!(run(1)[0].rate, run(2)[0].rate);
+        let one = divide(1, &m, 1.0, RateRedraw::OneDaughter).unwrap();
+        assert_eq!(one[0].rate, 0.8);
+        assert!((0.5..1.5).contains(&one[1].rate));
+    }
+}
+
+#[cfg(test)]
+mod clock_tests {
+    use super::*;
+
+    #[test]
+    fn compensated_time_is_the_rounded_product() {
+        let mut c = SimClock::default();
+        for _ in 0..5000 {
+            c.advance(0.05);
+        }
+        assert_eq!(c.t, 250.0);
+        assert_eq!(c.step, 5000);
+    }
+}

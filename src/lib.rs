@@ -1,0 +1,22 @@
+#![doc = include_str!("../README.md")]
+#![warn(missing_docs)]
+
+pub mod components;
+pub mod engine;
+pub mod geometry;
+pub mod growth;
+pub mod integrate;
+pub mod measure;
+pub mod mechanics;
+pub mod neighbours;
+pub mod output;
+pub mod params;
+pub mod placement;
+pub mod run;
+pub mod scenario;
+
+/// Scenario plugins. They live in the top-level `plugins/` folder so that the
+/// engine (everything else in this crate) visibly does not depend on them:
+/// nothing under `src/` except the command line uses `crate::plugins`.
+#[path = "../plugins/mod.rs"]
+pub mod plugins;

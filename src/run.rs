@@ -1,0 +1,325 @@
+//! Running a scenario headless: build the app, place the cells, step until
+//! the stop condition, write every frame.
+
+use crate::engine::{
+    FrameClock, InterruptFlag, Law, ObserveSystems, RunStatus, SimStep, SimulationPlugin, StopRule,
+    write_frame,
+};
+use crate::growth::{RunSeed, SimClock, SimFailure};
+use crate::integrate::{ActiveStepper, ForwardEuler};
+use crate::mechanics::ContactLaw;
+use crate::output::{
+    FrameRecord, RunOutput, begin_frame_record, write_frame_files, write_timing_row,
+};
+use crate::scenario::{InputError, Scenario, ScenarioContext, StepperSpec};
+use bevy_app::App;
+use bevy_ecs::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Command-line overrides of a scenario.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    /// Replace the seed.
+    pub seed: Option<u64>,
+    /// Stop at this many cells (replaces the file's stop condition, together with `until_time`).
+    pub until_cells: Option<usize>,
+    /// Stop at this `t/T` (replaces the file's stop condition, together with `until_cells`).
+    pub until_time: Option<f64>,
+}
+
+impl Overrides {
+    /// Apply to `scenario` and re-validate.
+    pub fn apply(&self, scenario: &mut Scenario) -> Result<(), InputError> {
+        let s = &mut scenario.settings;
+        if let Some(seed) = self.seed {
+            s.seed = seed;
+        }
+        if self.until_cells.is_some() || self.until_time.is_some() {
+            s.stop.cells = self.until_cells;
+            s.stop.time = self.until_time;
+        }
+        s.validate().map_err(|e| {
+            InputError(format!(
+                "{} (with command-line overrides): {e}",
+                scenario.source
+            ))
+        })
+    }
+}
+
+/// How a run ended badly.
+#[derive(Debug)]
+pub enum RunError {
+    /// Bad input (exit code 2).
+    Input(String),
+    /// The simulation could not go on (exit code 3); output up to the failure is kept.
+    Simulation(String),
+    /// Reading or writing files failed (exit code 1).
+    Io(String),
+}
+
+impl RunError {
+    /// The process exit code for this error.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            RunError::Input(_) => 2,
+            RunError::Simulation(_) => 3,
+            RunError::Io(_) => 1,
+        }
+    }
+}
+
+impl std::fmt::Display for RunError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RunError::Input(m) | RunError::Simulation(m) | RunError::Io(m) => f.write_str(m),
+        }
+    }
+}
+
+impl From<InputError> for RunError {
+    fn from(e: InputError) -> Self {
+        RunError::Input(e.0)
+    }
+}
+
+/// How a run went.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Steps taken.
+    pub steps: u64,
+    /// Final `t/T`.
+    pub t_over_t: f64,
+    /// Final cell count.
+    pub cells: usize,
+    /// Cell-steps taken.
+    pub cell_steps: u64,
+    /// Wall time of the stepping loop.
+    pub wall: Duration,
+    /// Whether the user interrupted the run.
+    pub interrupted: bool,
+}
+
+/// Options of [`run`] that do not change results.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Allow writing into a non-empty output folder.
+    pub force: bool,
+    /// Force-kernel threads.
+    pub threads: usize,
+    /// Print progress lines to stderr every this often (`None`: silent).
+    pub progress: Option<Duration>,
+    /// Set to stop the run early (e.g. on Ctrl-C); the last frame is written.
+    pub interrupt: InterruptFlag,
+}
+
+/// Refuse a non-empty output folder unless `force`; create it.
+pub fn prepare_output_dir(dir: &Path, force: bool) -> Result<(), RunError> {
+    if dir.exists() {
+        if !dir.is_dir() {
+            return Err(RunError::Input(format!(
+                "--out {}: exists and is not a folder",
+                dir.display()
+            )));
+        }
+        let non_empty = std::fs::read_dir(dir)
+            .map_err(|e| RunError::Io(format!("reading {}: {e}", dir.display())))?
+            .next()
+            .is_some();
+        if non_empty && !force {
+            return Err(RunError::Input(format!(
+                "--out {}: the folder is not empty (an earlier run?); choose another folder or pass --force to overwrite",
+                dir.display()
+            )));
+        }
+        if non_empty {
+            // Remove the files a run writes, so no stale snapshot survives.
+            for f in ["observables.csv", "timing.csv", "lineage.csv", "run.ron"] {
+                let _ = std::fs::remove_file(dir.join(f));
+            }
+            let _ = std::fs::remove_dir_all(dir.join("snapshots"));
+        }
+    }
+    std::fs::create_dir_all(dir)
+        .map_err(|e| RunError::Io(format!("creating {}: {e}", dir.display())))
+}
+
+/// Build the app for `scenario`: engine, resources, plugins' systems, and
+/// the cells placed. The output files are not opened.
+pub fn build_app(scenario: &Scenario, threads: usize) -> Result<App, RunError> {
+    let s = &scenario.settings;
+    let populations = s.population_table();
+    let mut app = App::empty();
+    app.add_plugins(SimulationPlugin { threads });
+    let stepper: Box<dyn crate::integrate::Stepper> = match s.stepper {
+        StepperSpec::Euler { dt } => Box::new(ForwardEuler { dt }),
+    };
+    let snapshot_every = s
+        .output
+        .snapshot_interval
+        .map_or(0, |si| (si / s.output.frame_interval).round() as u64);
+    app.insert_resource(s.physics.clone())
+        .insert_resource(populations.clone())
+        .insert_resource(RunSeed(s.seed))
+        .insert_resource(Law(ContactLaw::new(s.physics.width, s.physics.stiffness)))
+        .insert_resource(ActiveStepper(stepper))
+        .insert_resource(StopRule {
+            cells: s.stop.cells,
+            time: s.stop.time.map(|t| t * s.physics.division_time),
+        })
+        .insert_resource(FrameClock {
+            interval: s.frame_interval_time(),
+            next: 0,
+            snapshot_every,
+        })
+        .init_resource::<FrameRecord>()
+        .add_systems(
+            crate::engine::Observe,
+            (
+                begin_frame_record
+                    .in_set(ObserveSystems::Begin)
+                    .after(crate::engine::pack_frame_cells),
+                crate::measure::record_core_observables.in_set(ObserveSystems::Compute),
+                write_frame_files.in_set(ObserveSystems::Write),
+            ),
+        );
+    for entry in &scenario.plugins {
+        entry.plugin.build(&mut app);
+    }
+    app.finish();
+    app.cleanup();
+    let world = app.world_mut();
+    let ctx = ScenarioContext {
+        physics: &s.physics,
+        populations: &populations,
+        seed: s.seed,
+    };
+    for (i, entry) in scenario.plugins.iter().enumerate() {
+        entry.plugin.place(world, &ctx).map_err(|e| {
+            RunError::Input(format!(
+                "{}: plugins[{i}] ({}): {e}",
+                scenario.source, entry.name
+            ))
+        })?;
+    }
+    let n = world
+        .query::<&crate::components::Position>()
+        .iter(world)
+        .count();
+    world.resource_mut::<crate::engine::CellCount>().0 = n;
+    if n == 0 {
+        return Err(RunError::Input(format!(
+            "{}: the scenario places zero cells (add a plugin such as `droplet(…)` to `plugins`)",
+            scenario.source
+        )));
+    }
+    let growing = world
+        .query_filtered::<(), With<crate::components::GrowthRate>>()
+        .iter(world)
+        .count();
+    if let Some(c) = s.stop.cells {
+        if c <= n {
+            return Err(RunError::Input(format!(
+                "{}: stop.cells = {c} can never be reached by growth: the colony starts with {n} cells",
+                scenario.source
+            )));
+        }
+        if growing == 0 && s.stop.time.is_none() {
+            return Err(RunError::Input(format!(
+                "{}: stop.cells = {c} can never be reached: no cell grows",
+                scenario.source
+            )));
+        }
+    }
+    Ok(app)
+}
+
+/// Run `scenario` (already loaded, resolved and validated) to its stop condition.
+pub fn run(scenario: &Scenario, opts: &RunOptions) -> Result<RunSummary, RunError> {
+    let mut app = build_app(scenario, opts.threads)?;
+    prepare_output_dir(&opts.out, opts.force)?;
+    let provenance = format!(
+        "// The fully resolved scenario of this run: `colony --scenario run.ron` repeats it.\n// colony {} (commit {})\n",
+        env!("CARGO_PKG_VERSION"),
+        option_env!("COLONY_GIT_COMMIT").unwrap_or("unknown")
+    );
+    std::fs::write(
+        opts.out.join("run.ron"),
+        provenance + &scenario.resolved_ron() + "\n",
+    )
+    .map_err(|e| {
+        RunError::Io(format!(
+            "writing {}: {e}",
+            opts.out.join("run.ron").display()
+        ))
+    })?;
+    let output = RunOutput::create(&opts.out)
+        .map_err(|e| RunError::Io(format!("creating output in {}: {e}", opts.out.display())))?;
+    let world = app.world_mut();
+    world.insert_resource(output);
+    world.insert_resource(opts.interrupt.clone());
+    write_frame(world, false);
+    write_timing_row(world);
+
+    let start = Instant::now();
+    let mut last_report = Instant::now();
+    let mut cell_steps: u64 = 0;
+    let target = scenario.settings.stop;
+    let t_unit = scenario.settings.physics.division_time;
+    loop {
+        let world = app.world_mut();
+        let n = world.resource::<crate::engine::CellCount>().0;
+        world.run_schedule(SimStep);
+        cell_steps += n as u64;
+        if let Some(e) = world.resource::<RunOutput>().error.clone() {
+            return Err(RunError::Io(e));
+        }
+        if let Some(e) = world.resource::<SimFailure>().0.clone() {
+            let clock = *world.resource::<SimClock>();
+            return Err(RunError::Simulation(format!(
+                "the simulation stopped at step {} (t/T = {:.6}): {e}; output up to this step is in {}",
+                clock.step,
+                clock.t / t_unit,
+                opts.out.display()
+            )));
+        }
+        let status = *world.resource::<RunStatus>();
+        if let Some(every) = opts.progress
+            && (last_report.elapsed() >= every || status != RunStatus::Running)
+        {
+            last_report = Instant::now();
+            let clock = *world.resource::<SimClock>();
+            let n = world.resource::<crate::engine::CellCount>().0;
+            let goal = match (target.cells, target.time) {
+                (Some(c), Some(t)) => format!("N = {n}/{c}, t/T = {:.3}/{t}", clock.t / t_unit),
+                (Some(c), None) => format!("N = {n}/{c}, t/T = {:.3}", clock.t / t_unit),
+                (None, Some(t)) => format!("N = {n}, t/T = {:.3}/{t}", clock.t / t_unit),
+                (None, None) => format!("N = {n}"),
+            };
+            let secs = start.elapsed().as_secs_f64();
+            eprintln!(
+                "colony: {goal}, step {}, {:.3e} cell-steps/s, {:.0} s",
+                clock.step,
+                cell_steps as f64 / secs.max(1e-9),
+                secs
+            );
+        }
+        if status != RunStatus::Running {
+            let clock = *world.resource::<SimClock>();
+            return Ok(RunSummary {
+                out: opts.out.clone(),
+                steps: clock.step,
+                t_over_t: clock.t / t_unit,
+                cells: world.resource::<crate::engine::CellCount>().0,
+                cell_steps,
+                wall: start.elapsed(),
+                interrupted: status == RunStatus::Interrupted,
+            });
+        }
+    }
+}

@@ -1,0 +1,531 @@
+//! Scenario files: the RON format, defaults, validation and the registry of
+//! scenario plugins.
+//!
+//! A scenario file states only what differs from the paper's defaults:
+//!
+//! ```ron
+//! (
+//!     seed: 7,
+//!     populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 10)],
+//!     stop: (cells: 25000),
+//!     plugins: [droplet(counts: {"A": 25, "B": 25})],
+//! )
+//! ```
+//!
+//! Each entry of `plugins` is `name(settings…)`; the name picks a plugin from
+//! the [`PluginRegistry`] and the parenthesised part is that plugin's
+//! settings. Unknown fields are errors, and every error names the file, line
+//! and column.
+
+use crate::params::{Physics, PopulationInfo, Populations, RateRedraw};
+use bevy_app::App;
+use bevy_ecs::prelude::*;
+use ron::value::RawValue;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// One population of the scenario.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PopulationSpec {
+    /// Name, used in column names: letters, digits and `_`.
+    pub name: String,
+    /// Aspect ratio `a = L/d` at division (≥ 1); the length of a passive rod.
+    pub aspect_ratio: f64,
+    /// Passive rods never grow or divide (tracers); default `false`.
+    #[serde(default)]
+    pub passive: bool,
+}
+
+/// How the mean elongation rates of the populations are set.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum GrowthProtocol {
+    /// Equal division time `T`: `g_X = L_X / (2T)` (the paper's main protocol).
+    #[default]
+    EqualDivisionTime,
+    /// Equal elongation rate `g` for every population; default `g = L_long / (2T)`
+    /// with `L_long` the longest growing population's division length.
+    EqualElongationRate {
+        /// The common rate in `d` per time unit; `None` for the default.
+        #[serde(default)]
+        rate: Option<f64>,
+    },
+}
+
+/// The time-stepping method.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum StepperSpec {
+    /// Forward Euler with a fixed step `dt` (time units; the paper's 0.005).
+    Euler {
+        /// Step size.
+        dt: f64,
+    },
+}
+
+impl Default for StepperSpec {
+    fn default() -> Self {
+        StepperSpec::Euler { dt: 0.005 }
+    }
+}
+
+/// When to stop: whichever condition is reached first.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StopSpec {
+    /// Stop once the colony has this many cells (default 25,000).
+    pub cells: Option<usize>,
+    /// Stop at this time in units of `T` (default: none).
+    pub time: Option<f64>,
+}
+
+impl Default for StopSpec {
+    fn default() -> Self {
+        Self {
+            cells: Some(25_000),
+            time: None,
+        }
+    }
+}
+
+/// What is written and how often.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputSpec {
+    /// Time between rows of `observables.csv`, in units of `T` (default 0.1).
+    pub frame_interval: f64,
+    /// Time between snapshots, in units of `T`, a multiple of `frame_interval`
+    /// (default 1.0); `None`: only the last frame. The last frame always has one.
+    pub snapshot_interval: Option<f64>,
+}
+
+impl Default for OutputSpec {
+    fn default() -> Self {
+        Self {
+            frame_interval: 0.1,
+            snapshot_interval: Some(1.0),
+        }
+    }
+}
+
+/// A scenario's settings as written in its file (plugins still unparsed).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioSettings {
+    /// Run seed (default 1): every random draw of the run derives from it.
+    pub seed: u64,
+    /// Mechanical constants.
+    pub physics: Physics,
+    /// Populations (default: A with aspect ratio 2, B with 10).
+    pub populations: Vec<PopulationSpec>,
+    /// Growth protocol (default equal division time).
+    pub protocol: GrowthProtocol,
+    /// Daughter rate rule (default both daughters redraw).
+    pub redraw: RateRedraw,
+    /// Time stepping (default forward Euler, `dt = 0.005`).
+    pub stepper: StepperSpec,
+    /// Stop condition (default 25,000 cells).
+    pub stop: StopSpec,
+    /// Output rates.
+    pub output: OutputSpec,
+    /// Scenario plugins in placement order, each `name(settings…)`.
+    pub plugins: Vec<Box<RawValue>>,
+}
+
+impl Default for ScenarioSettings {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            physics: Physics::default(),
+            populations: vec![
+                PopulationSpec {
+                    name: "A".into(),
+                    aspect_ratio: 2.0,
+                    passive: false,
+                },
+                PopulationSpec {
+                    name: "B".into(),
+                    aspect_ratio: 10.0,
+                    passive: false,
+                },
+            ],
+            protocol: GrowthProtocol::default(),
+            redraw: RateRedraw::default(),
+            stepper: StepperSpec::default(),
+            stop: StopSpec::default(),
+            output: OutputSpec::default(),
+            plugins: Vec::new(),
+        }
+    }
+}
+
+/// Bad input: a message naming the file and the field or position.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputError(pub String);
+
+impl std::fmt::Display for InputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+/// The RON options every scenario is read with (`implicit_some` on, so
+/// `cells: 25000` means `Some(25000)`).
+pub fn ron_options() -> ron::Options {
+    ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME)
+}
+
+/// RON of `value`, pretty-printed.
+pub fn to_ron<T: Serialize + ?Sized>(value: &T) -> String {
+    let pretty = ron::ser::PrettyConfig::new()
+        .depth_limit(4)
+        .struct_names(false);
+    ron_options()
+        .to_string_pretty(value, pretty)
+        .unwrap_or_else(|e| format!("/* not serialisable: {e} */"))
+}
+
+/// Serialising a plugin's settings back to RON (implemented for every `Serialize` type).
+pub trait PluginSettings {
+    /// The settings as RON, every default filled in.
+    fn settings_ron(&self) -> String;
+}
+
+impl<T: Serialize> PluginSettings for T {
+    fn settings_ron(&self) -> String {
+        ron_options()
+            .to_string(self)
+            .unwrap_or_else(|e| format!("/* not serialisable: {e} */"))
+    }
+}
+
+/// What a plugin sees of the scenario when it resolves its settings and places cells.
+pub struct ScenarioContext<'a> {
+    /// Mechanical constants.
+    pub physics: &'a Physics,
+    /// The population table.
+    pub populations: &'a Populations,
+    /// The run seed.
+    pub seed: u64,
+}
+
+/// A scenario plugin: settings read from the scenario file, cells placed
+/// into the world before the run, and optionally systems of its own.
+pub trait ScenarioPlugin: PluginSettings + Send + Sync + 'static {
+    /// Fill in defaults that depend on the scenario and check the settings
+    /// (e.g. that named populations exist). Errors name the field.
+    fn resolve(&mut self, _ctx: &ScenarioContext) -> Result<(), String> {
+        Ok(())
+    }
+    /// Place cells into `world` (placement runs in the order the file lists plugins).
+    fn place(&self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String>;
+    /// Add systems or resources of the plugin's own (measurements, forces…).
+    fn build(&self, _app: &mut App) {}
+}
+
+/// Builds a plugin from the RON text of its settings.
+pub type PluginFactory = fn(&str) -> Result<Box<dyn ScenarioPlugin>, ron::error::SpannedError>;
+
+fn make_plugin<T: ScenarioPlugin + DeserializeOwned>(
+    src: &str,
+) -> Result<Box<dyn ScenarioPlugin>, ron::error::SpannedError> {
+    Ok(Box::new(ron_options().from_str::<T>(src)?))
+}
+
+/// The scenario plugins a scenario file may name.
+#[derive(Default, Clone)]
+pub struct PluginRegistry {
+    entries: Vec<(&'static str, &'static str, PluginFactory)>,
+}
+
+impl PluginRegistry {
+    /// Register plugin type `T` under `name`, with a one-line description.
+    pub fn register<T: ScenarioPlugin + DeserializeOwned>(
+        &mut self,
+        name: &'static str,
+        about: &'static str,
+    ) -> &mut Self {
+        self.entries.retain(|e| e.0 != name);
+        self.entries.push((name, about, make_plugin::<T>));
+        self
+    }
+
+    /// `(name, description)` of every registered plugin.
+    pub fn list(&self) -> impl Iterator<Item = (&'static str, &'static str)> + '_ {
+        self.entries.iter().map(|e| (e.0, e.1))
+    }
+
+    fn factory(&self, name: &str) -> Option<PluginFactory> {
+        self.entries.iter().find(|e| e.0 == name).map(|e| e.2)
+    }
+}
+
+/// A plugin named in a scenario, with its parsed settings.
+pub struct PluginEntry {
+    /// Registered name.
+    pub name: String,
+    /// The plugin.
+    pub plugin: Box<dyn ScenarioPlugin>,
+}
+
+/// A loaded and validated scenario.
+pub struct Scenario {
+    /// Where it was read from (for messages).
+    pub source: String,
+    /// Its settings.
+    pub settings: ScenarioSettings,
+    /// Its plugins, in placement order.
+    pub plugins: Vec<PluginEntry>,
+}
+
+/// Line and column (1-based) of byte `offset` in `src`.
+fn line_col(src: &str, offset: usize) -> (usize, usize) {
+    let before = &src[..offset.min(src.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, col)
+}
+
+fn spanned(source: &str, e: &ron::error::SpannedError, base: (usize, usize)) -> InputError {
+    let p = e.span.start;
+    let (line, col) = if p.line <= 1 {
+        (base.0, base.1 + p.col.saturating_sub(1))
+    } else {
+        (base.0 + p.line - 1, p.col)
+    };
+    InputError(format!("{source}:{line}:{col}: {}", e.code))
+}
+
+/// A field check: `Ok` or a message naming the field.
+fn check(ok: bool, field: &str, rule: &str, got: impl std::fmt::Display) -> Result<(), String> {
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("{field} must be {rule} (got {got})"))
+    }
+}
+
+fn positive(x: f64, field: &str) -> Result<(), String> {
+    check(x.is_finite() && x > 0.0, field, "a finite number > 0", x)
+}
+
+impl ScenarioSettings {
+    /// Check every field; the message names the offending one and its allowed range.
+    pub fn validate(&self) -> Result<(), String> {
+        let p = &self.physics;
+        positive(p.width, "physics.width")?;
+        positive(p.stiffness, "physics.stiffness")?;
+        positive(p.friction, "physics.friction")?;
+        positive(p.division_time, "physics.division_time")?;
+        check(
+            !self.populations.is_empty(),
+            "populations",
+            "a non-empty list",
+            "[]",
+        )?;
+        for (i, pop) in self.populations.iter().enumerate() {
+            let f = format!("populations[{i}]");
+            check(
+                !pop.name.is_empty()
+                    && pop
+                        .name
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || c == '_'),
+                &format!("{f}.name"),
+                "non-empty letters, digits or `_`",
+                format!("{:?}", pop.name),
+            )?;
+            check(
+                pop.aspect_ratio.is_finite() && pop.aspect_ratio >= 1.0,
+                &format!("{f}.aspect_ratio"),
+                "a finite number ≥ 1",
+                pop.aspect_ratio,
+            )?;
+            if self.populations[..i].iter().any(|q| q.name == pop.name) {
+                return Err(format!("{f}.name {:?} is used twice", pop.name));
+            }
+        }
+        check(
+            self.populations.len() <= u16::MAX as usize,
+            "populations",
+            "at most 65535 entries",
+            self.populations.len(),
+        )?;
+        if let GrowthProtocol::EqualElongationRate { rate: Some(g) } = self.protocol {
+            positive(g, "protocol.rate")?;
+        }
+        match self.stepper {
+            StepperSpec::Euler { dt } => positive(dt, "stepper.dt")?,
+        }
+        let s = &self.stop;
+        check(
+            s.cells.is_some() || s.time.is_some(),
+            "stop",
+            "given a cell count or a time",
+            "neither",
+        )?;
+        if let Some(c) = s.cells {
+            check(c >= 1, "stop.cells", "at least 1", c)?;
+        }
+        if let Some(t) = s.time {
+            positive(t, "stop.time")?;
+        }
+        let o = &self.output;
+        positive(o.frame_interval, "output.frame_interval")?;
+        if let Some(si) = o.snapshot_interval {
+            positive(si, "output.snapshot_interval")?;
+            let k = si / o.frame_interval;
+            check(
+                k.round() >= 1.0 && (k - k.round()).abs() < 1e-9 * k.max(1.0),
+                "output.snapshot_interval",
+                &format!(
+                    "a whole multiple of output.frame_interval ({})",
+                    o.frame_interval
+                ),
+                si,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The population table implied by the populations and the protocol.
+    pub fn population_table(&self) -> Populations {
+        let d = self.physics.width;
+        let longest = self
+            .populations
+            .iter()
+            .filter(|p| !p.passive)
+            .map(|p| p.aspect_ratio * d)
+            .fold(0.0, f64::max);
+        let common = match self.protocol {
+            GrowthProtocol::EqualDivisionTime => None,
+            GrowthProtocol::EqualElongationRate { rate } => {
+                Some(rate.unwrap_or_else(|| self.physics.rate_for_division_length(longest)))
+            }
+        };
+        Populations {
+            list: self
+                .populations
+                .iter()
+                .map(|p| {
+                    let l = p.aspect_ratio * d;
+                    PopulationInfo {
+                        name: p.name.clone(),
+                        division_length: l,
+                        mean_rate: (!p.passive).then(|| {
+                            common.unwrap_or_else(|| self.physics.rate_for_division_length(l))
+                        }),
+                    }
+                })
+                .collect(),
+            redraw: self.redraw,
+        }
+    }
+
+    /// Time between output frames in time units.
+    pub fn frame_interval_time(&self) -> f64 {
+        self.output.frame_interval * self.physics.division_time
+    }
+}
+
+impl Scenario {
+    /// Read and validate the scenario file at `path`.
+    pub fn load(path: &Path, registry: &PluginRegistry) -> Result<Self, InputError> {
+        let source = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| InputError(format!("{source}: cannot read the scenario file: {e}")))?;
+        Self::parse(&text, &source, registry)
+    }
+
+    /// Parse and validate scenario `text` (named `source` in messages).
+    pub fn parse(text: &str, source: &str, registry: &PluginRegistry) -> Result<Self, InputError> {
+        let settings: ScenarioSettings = ron_options()
+            .from_str(text)
+            .map_err(|e| spanned(source, &e, (1, 1)))?;
+        settings
+            .validate()
+            .map_err(|e| InputError(format!("{source}: {e}")))?;
+        let mut plugins = Vec::new();
+        let mut cursor = 0;
+        for raw in &settings.plugins {
+            let body = raw.get_ron().trim();
+            // Plugins appear in the file in order: find each one's text after the previous one.
+            let offset = text[cursor..].find(body).map_or(0, |k| cursor + k);
+            cursor = offset + body.len();
+            let name_len = body
+                .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                .unwrap_or(body.len());
+            let name = &body[..name_len];
+            let (line, col) = line_col(text, offset);
+            let known = || {
+                registry
+                    .list()
+                    .map(|(n, _)| format!("`{n}`"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            if name.is_empty() {
+                return Err(InputError(format!(
+                    "{source}:{line}:{col}: a plugin entry must be written `name(settings…)`; known plugins: {}",
+                    known()
+                )));
+            }
+            let factory = registry.factory(name).ok_or_else(|| {
+                InputError(format!(
+                    "{source}:{line}:{col}: unknown plugin `{name}`; known plugins: {}",
+                    known()
+                ))
+            })?;
+            let rest = body[name_len..].trim_start();
+            let skipped = body.len() - name_len - rest.len();
+            let settings_src = if rest.is_empty() { "()" } else { rest };
+            let base = line_col(text, offset + name_len + skipped);
+            let plugin = factory(settings_src).map_err(|e| spanned(source, &e, base))?;
+            plugins.push(PluginEntry {
+                name: name.to_string(),
+                plugin,
+            });
+        }
+        Ok(Self {
+            source: source.to_string(),
+            settings,
+            plugins,
+        })
+    }
+
+    /// Let every plugin fill in its defaults and check itself against the scenario.
+    pub fn resolve(&mut self) -> Result<(), InputError> {
+        let populations = self.settings.population_table();
+        let ctx = ScenarioContext {
+            physics: &self.settings.physics,
+            populations: &populations,
+            seed: self.settings.seed,
+        };
+        for (i, entry) in self.plugins.iter_mut().enumerate() {
+            entry.plugin.resolve(&ctx).map_err(|e| {
+                InputError(format!(
+                    "{}: plugins[{i}] ({}): {e}",
+                    self.source, entry.name
+                ))
+            })?;
+        }
+        Ok(())
+    }
+
+    /// The fully resolved scenario as RON: every default filled in, plugins
+    /// with their resolved settings. Reading it back gives the same run.
+    pub fn resolved_ron(&self) -> String {
+        let mut settings = self.settings.clone();
+        settings.plugins = self
+            .plugins
+            .iter()
+            .filter_map(|p| {
+                RawValue::from_boxed_ron(format!("{}{}", p.name, p.plugin.settings_ron()).into())
+                    .ok()
+            })
+            .collect();
+        to_ron(&settings)
+    }
+}
