@@ -11,14 +11,23 @@ use std::time::Duration;
 
 /// Grow colonies of rod-shaped bacteria from a scenario file and write CSV observables.
 ///
-/// Exit codes: 0 done, 1 file error, 2 bad input, 3 the simulation failed
+/// Exit codes: 0 done, 1 an output file could not be written, 2 bad input
+/// (including a scenario file that cannot be read), 3 the simulation failed
 /// (output up to the failure is kept), 130 interrupted (the last frame is written).
 #[derive(Parser, Debug)]
-#[command(name = "colony", version, about, long_about)]
+#[command(
+    name = "colony",
+    version,
+    about,
+    long_about,
+    subcommand_negates_reqs = true
+)]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
     /// Scenario file (RON), e.g. scenarios/droplet.ron.
-    #[arg(long, value_name = "FILE")]
-    scenario: PathBuf,
+    #[arg(long, value_name = "FILE", required = true)]
+    scenario: Option<PathBuf>,
     /// Output folder [default: runs/<scenario name>]. Must be empty or absent unless --force.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -35,16 +44,63 @@ struct Cli {
     #[arg(long, value_name = "N")]
     until_cells: Option<usize>,
     /// Stop at this time in units of the division time T (replaces the file's stop condition).
-    #[arg(long, value_name = "T")]
+    #[arg(long, value_name = "T", allow_negative_numbers = true)]
     until_time: Option<f64>,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
 }
 
+#[derive(clap::Subcommand, Debug)]
+enum Command {
+    /// Measure cell-steps per second of a full step at several colony sizes
+    /// and thread counts, with the time split by stage (see BENCHMARKS.md).
+    Bench {
+        /// Colony sizes to time, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1000,10000,25000")]
+        cells: Vec<usize>,
+        /// Thread counts to time, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Least number of timed steps per measurement.
+        #[arg(long, default_value_t = 20)]
+        min_steps: u64,
+        /// Least wall seconds per measurement.
+        #[arg(long, default_value_t = 3.0)]
+        min_seconds: f64,
+    },
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match execute(&cli) {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => {
+            // --help and --version.
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            // One paragraph, like every other input error.
+            let text = e.render().to_string();
+            let first = text
+                .lines()
+                .next()
+                .unwrap_or("")
+                .trim_start_matches("error: ");
+            eprintln!("colony: error: {first} (see colony --help)");
+            return ExitCode::from(2);
+        }
+    };
+    let result = match &cli.command {
+        Some(Command::Bench {
+            cells,
+            threads,
+            min_steps,
+            min_seconds,
+        }) => bench(cells, threads, *min_steps, *min_seconds),
+        None => execute(&cli),
+    };
+    match result {
         Ok(code) => code,
         Err(e) => {
             eprintln!("colony: error: {e}");
@@ -53,9 +109,40 @@ fn main() -> ExitCode {
     }
 }
 
+fn bench(
+    cells: &[usize],
+    threads: &[usize],
+    min_steps: u64,
+    min_seconds: f64,
+) -> Result<ExitCode, RunError> {
+    let mut sizes = cells.to_vec();
+    sizes.sort_unstable();
+    sizes.dedup();
+    if sizes.is_empty() || sizes[0] <= 50 || threads.contains(&0) {
+        return Err(RunError::Input(
+            "bench: --cells must list sizes above 50 (the droplet's start) and --threads counts of at least 1".into(),
+        ));
+    }
+    let grow_threads = threads.iter().copied().max().unwrap_or(1);
+    let colonies =
+        colony::bench::grow_colonies(&sizes, grow_threads, |m| eprintln!("colony bench: {m}"))?;
+    println!("{}", colony::bench::BENCH_HEADER);
+    for cells in &colonies {
+        for &t in threads {
+            let row = colony::bench::time_steps(cells, t, min_steps, min_seconds)?;
+            println!("{}", row.csv());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     let registry = colony::plugins::registry();
-    let mut scenario = Scenario::load(&cli.scenario, &registry)?;
+    let path = cli
+        .scenario
+        .as_ref()
+        .ok_or_else(|| RunError::Input("--scenario FILE is required".into()))?;
+    let mut scenario = Scenario::load(path, &registry)?;
     Overrides {
         seed: cli.seed,
         until_cells: cli.until_cells,
@@ -64,8 +151,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     .apply(&mut scenario)?;
     scenario.resolve()?;
     let out = cli.out.clone().unwrap_or_else(|| {
-        let stem = cli
-            .scenario
+        let stem = path
             .file_stem()
             .map_or("run".into(), |s| s.to_string_lossy().into_owned());
         PathBuf::from("runs").join(stem)

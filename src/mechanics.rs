@@ -51,6 +51,42 @@ pub struct Contact {
 /// Below this axis distance (in units of `d`) two axes count as crossing.
 pub const CROSSING_EPS: f64 = 1e-12;
 
+/// Whether `a`'s axis sets the normal of a crossing with `b`: the longer
+/// rod's does (ties broken by centre coordinates), the same from either side.
+#[inline]
+fn sets_crossing_normal(a: &Rod, b: &Rod) -> bool {
+    (a.h, a.c.x, a.c.y) > (b.h, b.c.x, b.c.y)
+}
+
+/// The unit normal of `axis_rod`'s axis that points from `point` towards `centre`.
+#[inline]
+fn normal_towards(axis_rod: &Rod, point: DVec2, centre: DVec2, fallback: DVec2) -> DVec2 {
+    let n = axis_rod.u.perp();
+    let towards = if (centre - point).dot(n) != 0.0 {
+        centre - point
+    } else {
+        fallback
+    };
+    if n.dot(towards) < 0.0 { -n } else { n }
+}
+
+/// Normal of the force on `a` when the axes of `a` and `b` cross at `point`.
+///
+/// MODEL.md: push along the normal of the other cell's axis, towards the
+/// cell's own centre. Applied as written to both rods, the two forces would
+/// not be equal and opposite; so the rule is applied to the shorter rod of
+/// the pair (it is pushed along the longer rod's normal, towards its own
+/// centre), and the longer rod takes the reaction. Newton's third law holds
+/// and crossed rods still always separate.
+#[inline]
+fn crossing_normal(a: &Rod, b: &Rod, point: DVec2) -> DVec2 {
+    if sets_crossing_normal(b, a) {
+        normal_towards(b, point, a.c, a.c - b.c)
+    } else {
+        -normal_towards(a, point, b.c, b.c - a.c)
+    }
+}
+
 /// The contact of rod `a` with rod `b`, or `None` when they do not overlap.
 #[inline]
 pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
@@ -70,14 +106,7 @@ pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
     let normal = if dist > CROSSING_EPS * d {
         gap / dist
     } else {
-        // Crossed axes: push along the other axis' normal, towards our centre.
-        let n = if b.h > 0.0 { b.u.perp() } else { a.u.perp() };
-        let towards = if (a.c - cp.on_a).length_squared() > 0.0 {
-            a.c - cp.on_a
-        } else {
-            sep
-        };
-        if n.dot(towards) < 0.0 { -n } else { n }
+        crossing_normal(a, b, cp.on_a)
     };
     let overlap = d - dist;
     let magnitude = law.prefactor * overlap * overlap.sqrt();
@@ -98,8 +127,14 @@ pub struct ContactForces {
     sorted: Vec<(DVec2, f64)>,
 }
 
-/// Cells per parallel task in the force kernel.
-pub const KERNEL_CHUNK: usize = 512;
+/// Smallest number of cells the force kernel splits across threads.
+pub const PARALLEL_MIN_CELLS: usize = 128;
+
+/// Cells per parallel task for `n` cells on `threads` threads: about four
+/// tasks per thread (for balance), at least 32 cells each.
+fn chunk_size(n: usize, threads: usize) -> usize {
+    n.div_ceil(4 * threads.max(1)).max(32)
+}
 
 /// Sum the contact force and torque of sorted rod `k` over its grid neighbours.
 #[inline]
@@ -126,11 +161,13 @@ impl ContactForces {
         self.sorted.clear();
         self.sorted.resize(n, (DVec2::ZERO, 0.0));
         match pool {
-            Some(pool) if n > KERNEL_CHUNK => {
+            Some(pool) if n >= PARALLEL_MIN_CELLS => {
+                // The pool's threads plus the calling thread, which helps.
+                let chunk_len = chunk_size(n, pool.thread_num() + 1);
                 pool.scope(|s| {
-                    for (chunk, out) in self.sorted.chunks_mut(KERNEL_CHUNK).enumerate() {
+                    for (chunk, out) in self.sorted.chunks_mut(chunk_len).enumerate() {
                         s.spawn(async move {
-                            let base = chunk * KERNEL_CHUNK;
+                            let base = chunk * chunk_len;
                             for (o, slot) in out.iter_mut().enumerate() {
                                 *slot = sum_contacts(grid, base + o, law);
                             }
@@ -152,6 +189,172 @@ impl ContactForces {
             let i = grid.source[k] as usize;
             self.force[i] = f;
             self.torque[i] = t;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::integrate::{Dynamics, ForwardEuler, Stepper};
+    use crate::neighbours::CellState;
+    use crate::params::Physics;
+    use bevy_ecs::entity::Entity;
+    use rand::{RngExt, SeedableRng};
+
+    fn law() -> ContactLaw {
+        ContactLaw::new(1.0, 100.0)
+    }
+
+    #[test]
+    fn two_side_by_side_rods_separate_by_the_exact_law() {
+        // Two identical rods of length l, parallel, overlapping by h0:
+        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2.
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let (l, h0) = (5.0, 0.1);
+        let mut state = CellState::default();
+        state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, l, 0.0, 0);
+        state.push(
+            Entity::PLACEHOLDER,
+            DVec2::new(0.0, 1.0 - h0),
+            0.0,
+            l,
+            0.0,
+            0,
+        );
+        let dt = 1e-4;
+        let mut stepper = ForwardEuler { dt };
+        let mut grid = NeighbourGrid::default();
+        let mut forces = ContactForces::default();
+        let mut t = 0.0;
+        let mut worst: f64 = 0.0;
+        for _ in 0..20_000 {
+            grid.rebuild(&state, 1.0).unwrap();
+            forces.compute(&grid, &law, None);
+            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+            stepper
+                .step(&mut state, &mut dynamics, f64::INFINITY)
+                .unwrap();
+            t += dt;
+            let h = 1.0 - (state.pos[1].y - state.pos[0].y);
+            let exact = (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);
+            worst = worst.max((h - exact).abs() / exact);
+            // Side by side: no torque, no sliding along the axis.
+            assert_eq!(state.theta, vec![0.0, 0.0]);
+            assert_eq!(state.pos[0].x, 0.0);
+            assert_eq!(state.pos[1].x, 0.0);
+        }
+        let h_end = 1.0 - (state.pos[1].y - state.pos[0].y);
+        assert!(h_end < 0.5 * h0, "rods barely separated: h = {h_end}");
+        // Forward Euler's global error is O(dt): 1e-3 relative at dt = 1e-4.
+        assert!(worst < 1e-3, "relative error {worst}");
+    }
+
+    #[test]
+    fn crossed_rods_are_pushed_apart() {
+        let a = Rod::new(DVec2::new(0.0, 0.3), 0.0, 6.0, 1.0);
+        let b = Rod::new(DVec2::ZERO, std::f64::consts::FRAC_PI_2, 6.0, 1.0);
+        // Equal lengths: the tie is broken by centre, so a (centre y = 0.3)
+        // sets the normal: b is pushed along a's normal (−y), away from a's centre.
+        let c = contact(&a, &b, &law()).unwrap();
+        assert!((c.overlap - 1.0).abs() < 1e-12);
+        assert!(c.force.is_finite() && c.force.y > 0.0 && c.force.x.abs() < 1e-12);
+        let c2 = contact(&b, &a, &law()).unwrap();
+        assert_eq!(c2.force, -c.force);
+        // A shorter rod crossing a longer one is pushed along the longer one's
+        // normal, towards its own centre.
+        let short = Rod::new(DVec2::new(0.5, 1.0), std::f64::consts::FRAC_PI_2, 3.0, 1.0);
+        let long = Rod::new(DVec2::ZERO, 0.0, 8.0, 1.0);
+        let c = contact(&short, &long, &law()).unwrap();
+        assert!(c.force.y > 0.0 && c.force.x.abs() < 1e-12);
+        assert_eq!(contact(&long, &short, &law()).unwrap().force, -c.force);
+    }
+
+    #[test]
+    fn t_contact_turns_the_touched_rod() {
+        // Rod a horizontal at the origin; rod b vertical, its lower tip pressing on a's right half.
+        let a = Rod::new(DVec2::ZERO, 0.0, 6.0, 1.0);
+        let b = Rod::new(DVec2::new(1.5, 3.4), std::f64::consts::FRAC_PI_2, 6.0, 1.0);
+        let c = contact(&a, &b, &law()).unwrap();
+        assert!((c.overlap - 0.1).abs() < 1e-12);
+        assert!(c.force.y < 0.0, "a is pushed down");
+        let torque = (c.point - a.c).perp_dot(c.force);
+        assert!(
+            torque < 0.0,
+            "pushing down right of centre turns a clockwise"
+        );
+    }
+
+    #[test]
+    fn forces_obey_newtons_third_law_in_a_random_cluster() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+        let mut state = CellState::default();
+        for _ in 0..300 {
+            let p = DVec2::new(rng.random_range(0.0..20.0), rng.random_range(0.0..20.0));
+            let l = rng.random_range(0.5..8.0);
+            state.push(
+                Entity::PLACEHOLDER,
+                p,
+                rng.random_range(0.0..6.3),
+                l,
+                0.0,
+                0,
+            );
+        }
+        let mut grid = NeighbourGrid::default();
+        grid.rebuild(&state, 1.0).unwrap();
+        let mut forces = ContactForces::default();
+        forces.compute(&grid, &law(), None);
+        let total: DVec2 = forces.force.iter().sum();
+        let scale: f64 = forces.force.iter().map(|f| f.length()).sum();
+        assert!(
+            scale > 100.0,
+            "the cluster must be in contact (scale {scale})"
+        );
+        assert!(
+            total.length() < 1e-12 * scale,
+            "net force {total} of {scale}"
+        );
+        // Angular momentum: total torque about the origin vanishes, because
+        // each pair's forces are equal, opposite and along p_i − p_j.
+        let about_origin: f64 = (0..state.len())
+            .map(|i| forces.torque[i] + state.pos[i].perp_dot(forces.force[i]))
+            .sum();
+        let tscale: f64 = forces.torque.iter().map(|t| t.abs()).sum();
+        assert!(
+            about_origin.abs() < 1e-10 * tscale.max(1.0),
+            "net torque {about_origin}"
+        );
+    }
+
+    #[test]
+    fn parallel_kernel_is_bit_identical_to_serial() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let mut state = CellState::default();
+        for _ in 0..2000 {
+            let p = DVec2::new(rng.random_range(0.0..60.0), rng.random_range(0.0..60.0));
+            state.push(
+                Entity::PLACEHOLDER,
+                p,
+                rng.random_range(0.0..6.3),
+                rng.random_range(1.0..6.0),
+                0.0,
+                0,
+            );
+        }
+        let mut grid = NeighbourGrid::default();
+        grid.rebuild(&state, 1.0).unwrap();
+        let mut serial = ContactForces::default();
+        serial.compute(&grid, &law(), None);
+        for threads in [2, 3, 4] {
+            let pool = bevy_tasks::TaskPoolBuilder::new()
+                .num_threads(threads - 1)
+                .build();
+            let mut parallel = ContactForces::default();
+            parallel.compute(&grid, &law(), Some(&pool));
+            assert_eq!(serial.force, parallel.force);
+            assert_eq!(serial.torque, parallel.torque);
         }
     }
 }

@@ -241,10 +241,12 @@ fn write_snapshot(
     f.flush()
 }
 
-/// Write the frame: its observables row, its timing row, new lineage rows and (when due) its snapshot.
+/// Write the frame: its observables row, new lineage rows and (when due)
+/// its snapshot. A world without [`RunOutput`] (a test or a benchmark)
+/// measures but writes nothing.
 #[allow(clippy::too_many_arguments)]
 pub fn write_frame_files(
-    mut out: ResMut<RunOutput>,
+    out: Option<ResMut<RunOutput>>,
     record: Res<FrameRecord>,
     frame: Res<FrameInfo>,
     physics: Res<Physics>,
@@ -252,6 +254,10 @@ pub fn write_frame_files(
     mut births: ResMut<Births>,
     cells: SnapshotQuery,
 ) {
+    let Some(mut out) = out else {
+        births.0.clear();
+        return;
+    };
     let out = &mut *out;
     if out.error.is_some() {
         return;
@@ -290,7 +296,9 @@ pub fn write_timing_row(world: &mut World) {
     let threads = world.resource::<Workers>().threads;
     let n = world.resource::<crate::engine::CellCount>().0;
     let times = std::mem::take(&mut *world.resource_mut::<StageTimes>());
-    let mut out = world.resource_mut::<RunOutput>();
+    let Some(mut out) = world.get_resource_mut::<RunOutput>() else {
+        return;
+    };
     if out.error.is_some() {
         return;
     }

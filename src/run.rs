@@ -276,7 +276,10 @@ pub fn run(scenario: &Scenario, opts: &RunOptions) -> Result<RunSummary, RunErro
         let n = world.resource::<crate::engine::CellCount>().0;
         world.run_schedule(SimStep);
         cell_steps += n as u64;
-        if let Some(e) = world.resource::<RunOutput>().error.clone() {
+        if let Some(e) = world
+            .get_resource::<RunOutput>()
+            .and_then(|o| o.error.clone())
+        {
             return Err(RunError::Io(e));
         }
         if let Some(e) = world.resource::<SimFailure>().0.clone() {

@@ -447,13 +447,25 @@ impl Scenario {
         settings
             .validate()
             .map_err(|e| InputError(format!("{source}: {e}")))?;
+        // The plugins' exact places in the file, from a second, borrowing
+        // pass over it (the first pass only keeps their text).
+        #[derive(Deserialize)]
+        struct PluginPlaces<'a> {
+            #[serde(borrow, default)]
+            plugins: Vec<&'a RawValue>,
+        }
+        let places: PluginPlaces = ron_options()
+            .from_str(text)
+            .map_err(|e| spanned(source, &e, (1, 1)))?;
         let mut plugins = Vec::new();
-        let mut cursor = 0;
-        for raw in &settings.plugins {
+        for (raw, place) in settings.plugins.iter().zip(&places.plugins) {
             let body = raw.get_ron().trim();
-            // Plugins appear in the file in order: find each one's text after the previous one.
-            let offset = text[cursor..].find(body).map_or(0, |k| cursor + k);
-            cursor = offset + body.len();
+            let placed = place.get_ron();
+            let lead = placed.len() - placed.trim_start().len();
+            let offset = (placed.as_ptr() as usize)
+                .checked_sub(text.as_ptr() as usize)
+                .filter(|&o| o <= text.len())
+                .map_or(0, |o| o + lead);
             let name_len = body
                 .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
                 .unwrap_or(body.len());

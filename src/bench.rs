@@ -1,0 +1,201 @@
+//! `colony bench`: cell-steps per second of a full step at several colony
+//! sizes and thread counts, with the time split by stage.
+//!
+//! A colony of the paper's kind (aspect ratios 2 and 10, well-mixed droplet)
+//! is grown once with a 100× shorter division time (so it takes seconds, not
+//! days); its cells are saved at each requested size, and each size is then
+//! stepped from that saved state with the real parameters.
+
+use crate::components::{Length, Orientation, Population, Position};
+use crate::engine::{CellCount, SimStep, StageTimes};
+use crate::growth::SimClock;
+use crate::placement::spawn_root;
+use crate::run::{RunError, build_app};
+use crate::scenario::{PluginRegistry, Scenario, ScenarioContext, ScenarioPlugin};
+use bevy_ecs::prelude::*;
+use glam::DVec2;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// A saved cell: position, angle, length, population.
+type SavedCell = (f64, f64, f64, f64, u16);
+
+/// Places saved cells (roots with fresh ids and rates).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct SavedCells {
+    cells: Vec<SavedCell>,
+}
+
+impl ScenarioPlugin for SavedCells {
+    fn place(&self, world: &mut World, _ctx: &ScenarioContext) -> Result<(), String> {
+        for &(x, y, th, l, pop) in &self.cells {
+            spawn_root(world, DVec2::new(x, y), th, l, pop)?;
+        }
+        Ok(())
+    }
+}
+
+/// One benchmark measurement.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchRow {
+    /// Cells at the start of the timed steps.
+    pub cells: usize,
+    /// Threads.
+    pub threads: usize,
+    /// Timed steps.
+    pub steps: u64,
+    /// Wall seconds of the timed steps.
+    pub wall_s: f64,
+    /// Cell-steps per second of the full step.
+    pub cell_steps_per_s: f64,
+    /// Stage shares of the wall time: grid, forces, integrate, divide, measure (the per-step stop check).
+    pub stages: [f64; 5],
+    /// Wall seconds of one output frame's measurements and files at this size.
+    pub frame_s: f64,
+}
+
+fn scenario_text(division_time: f64, extra: &str) -> String {
+    format!(
+        r#"(
+            populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 10)],
+            physics: (division_time: {division_time}),
+            stepper: Euler(dt: 0.005),
+            stop: (cells: None, time: 1e9),
+            output: (frame_interval: 1e9, snapshot_interval: None),
+            plugins: [{extra}],
+        )"#
+    )
+}
+
+fn registry() -> PluginRegistry {
+    let mut r = crate::plugins::registry();
+    r.register::<SavedCells>("saved_cells", "cells saved by the benchmark");
+    r
+}
+
+fn load(text: &str) -> Result<Scenario, RunError> {
+    let mut s = Scenario::parse(text, "bench", &registry())?;
+    s.resolve()?;
+    Ok(s)
+}
+
+/// Grow a droplet colony (fast growth) and save its cells at each size in `sizes` (ascending).
+pub fn grow_colonies(
+    sizes: &[usize],
+    threads: usize,
+    log: impl Fn(&str),
+) -> Result<Vec<Vec<SavedCell>>, RunError> {
+    let s = load(&scenario_text(100.0, "droplet()"))?;
+    let mut app = build_app(&s, threads)?;
+    let world = app.world_mut();
+    let mut saved = Vec::new();
+    let start = Instant::now();
+    let mut q = world.query::<(&Position, &Orientation, &Length, &Population)>();
+    for &n in sizes {
+        while world.resource::<CellCount>().0 < n {
+            world.run_schedule(SimStep);
+            if let Some(e) = world.resource::<crate::growth::SimFailure>().0.clone() {
+                return Err(RunError::Simulation(e));
+            }
+        }
+        let cells: Vec<SavedCell> = q
+            .iter(world)
+            .map(|(p, o, l, pop)| (p.0.x, p.0.y, o.0, l.0, pop.0))
+            .collect();
+        log(&format!(
+            "grew {} cells in {:.1} s (t/T = {:.2} at the fast rate)",
+            cells.len(),
+            start.elapsed().as_secs_f64(),
+            world.resource::<SimClock>().t / 100.0
+        ));
+        saved.push(cells);
+    }
+    Ok(saved)
+}
+
+/// Time `min_seconds` (at least `min_steps` steps) of full steps from `cells` on `threads` threads.
+pub fn time_steps(
+    cells: &[SavedCell],
+    threads: usize,
+    min_steps: u64,
+    min_seconds: f64,
+) -> Result<BenchRow, RunError> {
+    let text = scenario_text(
+        1e4,
+        &format!(
+            "saved_cells(cells: {})",
+            crate::scenario::to_ron(&cells.to_vec())
+        ),
+    );
+    let s = load(&text)?;
+    let mut app = build_app(&s, threads)?;
+    let world = app.world_mut();
+    // Warm up (first run builds the schedule and sizes the buffers).
+    for _ in 0..3 {
+        world.run_schedule(SimStep);
+    }
+    *world.resource_mut::<StageTimes>() = StageTimes::default();
+    let start = Instant::now();
+    let mut steps = 0;
+    let mut cell_steps = 0u64;
+    while steps < min_steps || start.elapsed().as_secs_f64() < min_seconds {
+        cell_steps += world.resource::<CellCount>().0 as u64;
+        world.run_schedule(SimStep);
+        steps += 1;
+    }
+    let wall = start.elapsed().as_secs_f64();
+    if let Some(e) = world.resource::<crate::growth::SimFailure>().0.clone() {
+        return Err(RunError::Simulation(e));
+    }
+    let t = world.resource::<StageTimes>().clone();
+    let share = |d: std::time::Duration| d.as_secs_f64() / wall;
+    // One frame's measurements on this colony, timed on its own (its files
+    // go to a scratch folder).
+    let scratch = std::env::temp_dir().join(format!("colony-bench-{}", std::process::id()));
+    let out =
+        crate::output::RunOutput::create(&scratch).map_err(|e| RunError::Io(e.to_string()))?;
+    world.insert_resource(out);
+    let frame_start = Instant::now();
+    world.run_schedule(crate::engine::Observe);
+    let frame_s = frame_start.elapsed().as_secs_f64();
+    Ok(BenchRow {
+        cells: cells.len(),
+        threads,
+        steps,
+        wall_s: wall,
+        cell_steps_per_s: cell_steps as f64 / wall,
+        stages: [
+            share(t.grid),
+            share(t.forces),
+            share(t.integrate),
+            share(t.divide),
+            share(t.measure),
+        ],
+        frame_s,
+    })
+}
+
+/// Header of the benchmark table.
+pub const BENCH_HEADER: &str =
+    "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s";
+
+impl BenchRow {
+    /// The row as CSV.
+    pub fn csv(&self) -> String {
+        let s = self.stages;
+        format!(
+            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4}",
+            self.cells,
+            self.threads,
+            self.steps,
+            self.wall_s,
+            self.cell_steps_per_s,
+            s[0],
+            s[1],
+            s[2],
+            s[3],
+            s[4],
+            self.frame_s
+        )
+    }
+}

@@ -1,0 +1,751 @@
+//! The `colony` command line, run as a separate process: output files, determinism
+//! across thread counts, refusal of bad input and of overwriting.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+
+const BIN: &str = env!("CARGO_BIN_EXE_colony");
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+/// The stop condition of `scenarios/smoke.ron`: `stop: (cells: 40, time: 3.0)`.
+const SMOKE_STOP_CELLS: u64 = 40;
+const SMOKE_STOP_TIME: f64 = 3.0;
+
+fn command<I, S>(args: I) -> Command
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<OsStr>,
+{
+    let mut c = Command::new(BIN);
+    c.args(args).current_dir(ROOT);
+    c
+}
+
+/// Run `colony` with `args` from the package root.
+fn colony<I, S>(args: I) -> Output
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<OsStr>,
+{
+    command(args).output().expect("starting colony")
+}
+
+/// Start `colony` with `args` from the package root, output captured.
+fn spawn<I, S>(args: I) -> Child
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<OsStr>,
+{
+    command(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting colony")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Assert that `o` exited 0, showing its stderr otherwise.
+fn assert_success(o: &Output, what: &str) {
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{what}: expected exit 0; stderr:\n{}",
+        stderr(o)
+    );
+}
+
+/// Run `scenarios/smoke.ron` quietly into `out` (plus `extra` arguments).
+fn run_smoke(out: &Path, extra: &[&str]) -> Output {
+    let mut args: Vec<&OsStr> = vec![
+        "--scenario".as_ref(),
+        "scenarios/smoke.ron".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "-q".as_ref(),
+    ];
+    args.extend(extra.iter().map(OsStr::new));
+    colony(args)
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
+}
+
+/// Every snapshot of a run: file name → bytes.
+fn snapshots(out: &Path) -> BTreeMap<String, Vec<u8>> {
+    let dir = out.join("snapshots");
+    std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("listing {}: {e}", dir.display()))
+        .map(|entry| {
+            let entry = entry.unwrap();
+            let name = entry.file_name().to_string_lossy().into_owned();
+            (name, std::fs::read(entry.path()).unwrap())
+        })
+        .collect()
+}
+
+/// A CSV file without quoting: header and rows of fields.
+struct Csv {
+    header: Vec<String>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    fn read(path: &Path) -> Self {
+        let text = read(path);
+        assert!(
+            text.ends_with('\n'),
+            "{}: no newline at the end",
+            path.display()
+        );
+        let mut lines = text.lines();
+        let header: Vec<String> = lines
+            .next()
+            .unwrap_or_else(|| panic!("{}: empty", path.display()))
+            .split(',')
+            .map(str::to_owned)
+            .collect();
+        let rows: Vec<Vec<String>> = lines
+            .map(|l| l.split(',').map(str::to_owned).collect())
+            .collect();
+        for (k, r) in rows.iter().enumerate() {
+            assert_eq!(
+                r.len(),
+                header.len(),
+                "{} row {}: {} fields under a header of {}",
+                path.display(),
+                k + 1,
+                r.len(),
+                header.len()
+            );
+        }
+        Self { header, rows }
+    }
+
+    fn col(&self, name: &str) -> usize {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name:?} in {:?}", self.header))
+    }
+
+    fn int(&self, row: usize, name: &str) -> u64 {
+        let v = &self.rows[row][self.col(name)];
+        v.parse()
+            .unwrap_or_else(|_| panic!("row {row} column {name}: {v:?} is not an integer"))
+    }
+
+    fn float(&self, row: usize, name: &str) -> f64 {
+        let v = &self.rows[row][self.col(name)];
+        v.parse()
+            .unwrap_or_else(|_| panic!("row {row} column {name}: {v:?} is not a number"))
+    }
+}
+
+/// No field of a CSV file is a non-finite number.
+fn assert_all_finite(path: &Path) {
+    let text = read(path);
+    let lower = text.to_ascii_lowercase();
+    assert!(
+        !lower.contains("nan") && !lower.contains("inf"),
+        "{} contains NaN or inf",
+        path.display()
+    );
+}
+
+// ---------------------------------------------------------------- end to end
+
+#[test]
+fn smoke_run_writes_every_output_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("smoke");
+    let o = run_smoke(&out, &[]);
+    assert_success(&o, "smoke run");
+    assert!(
+        o.stdout.is_empty() && o.stderr.is_empty(),
+        "-q should print nothing; stdout {:?}, stderr {:?}",
+        String::from_utf8_lossy(&o.stdout),
+        stderr(&o)
+    );
+
+    // observables.csv
+    let obs = Csv::read(&out.join("observables.csv"));
+    let header = obs.header.join(",");
+    assert!(
+        header.starts_with("frame,step,t_over_T,n_cells,n_A,n_B,"),
+        "observables header: {header}"
+    );
+    for c in [
+        "radius",
+        "radial_order",
+        "radial_order_A",
+        "radial_order_B",
+        "heterozygosity",
+        "max_overlap",
+        "mean_overlap",
+    ] {
+        assert!(obs.header.iter().any(|h| h == c), "no column {c}: {header}");
+    }
+    assert!(obs.rows.len() >= 2, "only {} frames", obs.rows.len());
+    for r in 0..obs.rows.len() {
+        assert_eq!(obs.int(r, "frame"), r as u64, "frames are numbered 0, 1, …");
+        assert_eq!(
+            obs.int(r, "n_A") + obs.int(r, "n_B"),
+            obs.int(r, "n_cells"),
+            "row {r}: n_A + n_B != n_cells"
+        );
+        if r > 0 {
+            assert!(obs.float(r, "t_over_T") > obs.float(r - 1, "t_over_T"));
+            assert!(obs.int(r, "step") > obs.int(r - 1, "step"));
+            assert!(obs.int(r, "n_cells") >= obs.int(r - 1, "n_cells"));
+        }
+    }
+    assert_eq!(obs.float(0, "t_over_T"), 0.0);
+    let last = obs.rows.len() - 1;
+    let (n_last, t_last) = (obs.int(last, "n_cells"), obs.float(last, "t_over_T"));
+    assert!(
+        n_last >= SMOKE_STOP_CELLS || t_last >= SMOKE_STOP_TIME - 1e-9,
+        "the run ended at n = {n_last}, t/T = {t_last}, before its stop condition"
+    );
+    let (n_prev, t_prev) = (
+        obs.int(last - 1, "n_cells"),
+        obs.float(last - 1, "t_over_T"),
+    );
+    assert!(
+        n_prev < SMOKE_STOP_CELLS && t_prev < SMOKE_STOP_TIME,
+        "the run went on past its stop condition (frame {} has n = {n_prev}, t/T = {t_prev})",
+        last - 1
+    );
+
+    // timing.csv
+    let timing = Csv::read(&out.join("timing.csv"));
+    assert_eq!(
+        &timing.header[..4],
+        ["frame", "step", "t_over_T", "n_cells"],
+        "timing header {:?}",
+        timing.header
+    );
+    assert_eq!(
+        timing.rows.len(),
+        obs.rows.len(),
+        "one timing row per frame"
+    );
+
+    // lineage.csv
+    let lineage = Csv::read(&out.join("lineage.csv"));
+    assert_eq!(
+        lineage.header.join(","),
+        "id,parent,population,birth_t_over_T"
+    );
+    let mut seen = BTreeSet::new();
+    let mut children: HashMap<String, usize> = HashMap::new();
+    let mut roots = BTreeSet::new();
+    for (k, r) in lineage.rows.iter().enumerate() {
+        let (id, parent, pop) = (&r[0], &r[1], &r[2]);
+        assert!(id.parse::<u64>().is_ok(), "lineage row {k}: id {id:?}");
+        assert!(
+            pop == "A" || pop == "B",
+            "lineage row {k}: population {pop:?}"
+        );
+        let born: f64 = r[3].parse().unwrap();
+        if parent.is_empty() {
+            assert_eq!(born, 0.0, "root {id} born at t/T = {born}");
+            roots.insert(id.clone());
+        } else {
+            assert!(
+                seen.contains(parent),
+                "lineage row {k}: parent {parent} of {id} does not appear earlier"
+            );
+            *children.entry(parent.clone()).or_default() += 1;
+        }
+        assert!(seen.insert(id.clone()), "lineage: id {id} appears twice");
+    }
+    let divisions = children.len();
+    for (parent, n) in &children {
+        assert_eq!(*n, 2, "cell {parent} has {n} daughters");
+    }
+    assert_eq!(roots.len() as u64, obs.int(0, "n_cells"), "initial cells");
+    assert_eq!(
+        lineage.rows.len(),
+        roots.len() + 2 * divisions,
+        "lineage rows = initial cells + 2 × divisions"
+    );
+    assert_eq!(
+        roots.len() + divisions,
+        n_last as usize,
+        "every division adds one cell: initial + divisions = final count"
+    );
+
+    // snapshots
+    let snaps = snapshots(&out);
+    let first = format!("frame_{:05}.csv", 0);
+    let final_ = format!("frame_{:05}.csv", obs.int(last, "frame"));
+    assert!(snaps.contains_key(&first), "no {first}: {:?}", snaps.keys());
+    assert!(
+        snaps.contains_key(&final_),
+        "no {final_}: {:?}",
+        snaps.keys()
+    );
+    for (name, expected_n, frame) in [(&first, obs.int(0, "n_cells"), 0), (&final_, n_last, last)] {
+        let s = Csv::read(&out.join("snapshots").join(name));
+        assert_eq!(
+            s.header.join(","),
+            "id,parent,population,x,y,theta,length,growth_rate",
+            "{name}"
+        );
+        assert_eq!(s.rows.len() as u64, expected_n, "{name}: one row per cell");
+        let n_a = s.rows.iter().filter(|r| r[2] == "A").count() as u64;
+        assert_eq!(n_a, obs.int(frame, "n_A"), "{name}: cells of A");
+        for r in &s.rows {
+            assert!(seen.contains(&r[0]), "{name}: cell {} not in lineage", r[0]);
+        }
+        if frame == 0 {
+            let ids: BTreeSet<String> = s.rows.iter().map(|r| r[0].clone()).collect();
+            assert_eq!(ids, roots, "{name}: the cells of frame 0 are the roots");
+        }
+    }
+
+    // run.ron
+    let run_ron = read(&out.join("run.ron"));
+    assert!(run_ron.contains("droplet("), "run.ron: {run_ron}");
+
+    // No NaN or inf anywhere.
+    for f in ["observables.csv", "timing.csv", "lineage.csv"] {
+        assert_all_finite(&out.join(f));
+    }
+    for name in snaps.keys() {
+        assert_all_finite(&out.join("snapshots").join(name));
+    }
+    for word in run_ron.split(|c: char| !c.is_ascii_alphanumeric()) {
+        assert!(
+            !["NaN", "nan", "inf", "Infinity"].contains(&word),
+            "run.ron holds {word}:\n{run_ron}"
+        );
+    }
+
+    // run.ron is a scenario that repeats the run exactly.
+    let again = tmp.path().join("again");
+    let o = colony([
+        OsStr::new("--scenario"),
+        out.join("run.ron").as_os_str(),
+        OsStr::new("--out"),
+        again.as_os_str(),
+        OsStr::new("-q"),
+    ]);
+    assert_success(&o, "running run.ron");
+    for f in ["observables.csv", "lineage.csv", "run.ron"] {
+        assert!(
+            std::fs::read(out.join(f)).unwrap() == std::fs::read(again.join(f)).unwrap(),
+            "{f} differs between the run and the rerun of its run.ron"
+        );
+    }
+    assert!(
+        snaps == snapshots(&again),
+        "snapshots differ between the run and the rerun of its run.ron"
+    );
+}
+
+// --------------------------------------------------------------- determinism
+
+#[test]
+fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs: [(&str, &[&str]); 4] = [
+        ("t1", &["--threads", "1"]),
+        ("t2", &["--threads", "2"]),
+        ("t2again", &["--threads", "2"]),
+        ("seed", &["--threads", "2", "--seed", "12"]),
+    ];
+    // Started together: the runs also see each other's load.
+    let children: Vec<(PathBuf, Child)> = runs
+        .iter()
+        .map(|(name, extra)| {
+            let out = tmp.path().join(name);
+            let mut args: Vec<&OsStr> = vec![
+                "--scenario".as_ref(),
+                "scenarios/determinism.ron".as_ref(),
+                "--out".as_ref(),
+                out.as_os_str(),
+                "-q".as_ref(),
+            ];
+            args.extend(extra.iter().map(OsStr::new));
+            let child = spawn(args);
+            (out, child)
+        })
+        .collect();
+    let outs: Vec<PathBuf> = children
+        .into_iter()
+        .map(|(out, child)| {
+            let o = child.wait_with_output().unwrap();
+            assert_success(&o, &format!("determinism run into {}", out.display()));
+            assert!(out.join("timing.csv").is_file(), "no timing.csv");
+            out
+        })
+        .collect();
+
+    let base = &outs[0];
+    let obs = Csv::read(&base.join("observables.csv"));
+    let n_last = obs.int(obs.rows.len() - 1, "n_cells");
+    assert!(
+        n_last >= 300,
+        "the determinism run stopped at {n_last} cells"
+    );
+    let base_snaps = snapshots(base);
+    assert!(
+        base_snaps.len() >= 3,
+        "only {} snapshots: {:?}",
+        base_snaps.len(),
+        base_snaps.keys()
+    );
+    for other in &outs[1..3] {
+        for f in ["observables.csv", "lineage.csv"] {
+            assert!(
+                std::fs::read(base.join(f)).unwrap() == std::fs::read(other.join(f)).unwrap(),
+                "{f} differs between {} and {}",
+                base.display(),
+                other.display()
+            );
+        }
+        let snaps = snapshots(other);
+        assert_eq!(
+            base_snaps.keys().collect::<Vec<_>>(),
+            snaps.keys().collect::<Vec<_>>(),
+            "different snapshot files in {}",
+            other.display()
+        );
+        for (name, bytes) in &base_snaps {
+            assert!(
+                &snaps[name] == bytes,
+                "snapshots/{name} differs between {} and {}",
+                base.display(),
+                other.display()
+            );
+        }
+    }
+
+    let seeded = &outs[3];
+    let same_lineage = std::fs::read(base.join("lineage.csv")).unwrap()
+        == std::fs::read(seeded.join("lineage.csv")).unwrap();
+    let same_first = base_snaps.get("frame_00000.csv") == snapshots(seeded).get("frame_00000.csv");
+    assert!(
+        !same_lineage && !same_first,
+        "--seed 12 gave the same lineage.csv ({same_lineage}) or the same first snapshot ({same_first}) as seed 11"
+    );
+    let run_ron = read(&seeded.join("run.ron"));
+    assert!(
+        run_ron.contains("seed: 12,"),
+        "--seed is not recorded in run.ron:\n{run_ron}"
+    );
+}
+
+// ----------------------------------------------------------------- bad input
+
+/// Assert `o` is a bad-input failure: exit 2 and a one-paragraph message
+/// starting `colony: error:` that contains every one of `needles`.
+fn assert_input_error(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "exit code; stderr:\n{err}");
+    assert!(
+        err.starts_with("colony: error:"),
+        "stderr does not start with `colony: error:`:\n{err}"
+    );
+    let lower = err.to_lowercase();
+    assert!(
+        !lower.contains("panicked") && !lower.contains("backtrace"),
+        "stderr shows a panic:\n{err}"
+    );
+    assert!(
+        !err.trim_end().contains("\n\n"),
+        "stderr is more than one paragraph:\n{err}"
+    );
+    assert_eq!(
+        err.matches("colony: error:").count(),
+        1,
+        "more than one error:\n{err}"
+    );
+    for n in needles {
+        assert!(err.contains(n), "stderr does not mention {n:?}:\n{err}");
+    }
+}
+
+/// Write `text` as a scenario file in a fresh temp dir and run it; return
+/// the output, the scenario's path as the messages name it, and the temp dir.
+fn run_bad(text: &str) -> (Output, String, tempfile::TempDir) {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("bad.ron");
+    std::fs::write(&path, text).unwrap();
+    let out = tmp.path().join("out");
+    let o = colony([
+        OsStr::new("--scenario"),
+        path.as_os_str(),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("-q"),
+    ]);
+    assert!(
+        !out.exists(),
+        "bad input still created the output folder; stderr:\n{}",
+        stderr(&o)
+    );
+    (o, path.display().to_string(), tmp)
+}
+
+#[test]
+fn missing_scenario_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("no_such_scenario.ron");
+    let o = colony([
+        OsStr::new("--scenario"),
+        path.as_os_str(),
+        OsStr::new("--out"),
+        tmp.path().join("out").as_os_str(),
+        OsStr::new("-q"),
+    ]);
+    assert_input_error(&o, &[&path.display().to_string(), "cannot read"]);
+}
+
+#[test]
+fn ron_syntax_error_names_line_and_column() {
+    // Line 4 lacks the comma after `0.25`.
+    let (o, path, _tmp) = run_bad(
+        "(
+    seed: 1,
+    stop: (cells: 10),
+    output: (frame_interval: 0.25 snapshot_interval: 0.5),
+    plugins: [droplet(counts: {\"A\": 1})],
+)
+",
+    );
+    assert_input_error(&o, &[&format!("{path}:4:35:"), "comma"]);
+}
+
+#[test]
+fn unknown_top_level_field() {
+    let (o, path, _tmp) = run_bad(
+        "(
+    seed: 1,
+    colour: 3,
+    plugins: [droplet(counts: {\"A\": 1})],
+)
+",
+    );
+    assert_input_error(&o, &[&format!("{path}:3:5:"), "`colour`"]);
+}
+
+#[test]
+fn unknown_plugin_field_on_the_plugins_line() {
+    let (o, path, _tmp) = run_bad(
+        "(
+    stop: (cells: 10),
+    plugins: [
+        droplet(countz: {\"A\": 1}),
+    ],
+)
+",
+    );
+    assert_input_error(&o, &[&format!("{path}:4:17:"), "`countz`", "`counts`"]);
+}
+
+#[test]
+fn unknown_plugin_field_on_a_later_line() {
+    let (o, path, _tmp) = run_bad(
+        "(
+    stop: (cells: 10),
+    plugins: [
+        droplet(
+            counts: {\"A\": 1},
+            countz: {\"A\": 1},
+        ),
+    ],
+)
+",
+    );
+    assert_input_error(&o, &[&format!("{path}:6:13:"), "`countz`"]);
+}
+
+#[test]
+fn unknown_plugin_field_after_a_commented_out_copy() {
+    let (o, path, _tmp) = run_bad(
+        "// Was: droplet(countz: {\"A\": 1}),
+(
+    stop: (cells: 10),
+    plugins: [
+        droplet(countz: {\"A\": 1}),
+    ],
+)
+",
+    );
+    assert_input_error(&o, &[&format!("{path}:5:17:"), "`countz`"]);
+}
+
+#[test]
+fn unknown_plugin_name() {
+    let (o, path, _tmp) = run_bad(
+        "(
+    stop: (cells: 10),
+    plugins: [
+        puddle(counts: {\"A\": 1}),
+    ],
+)
+",
+    );
+    assert_input_error(
+        &o,
+        &[
+            &format!("{path}:4:9:"),
+            "unknown plugin `puddle`",
+            "`droplet`",
+        ],
+    );
+}
+
+#[test]
+fn negative_width() {
+    let (o, path, _tmp) =
+        run_bad("(physics: (width: -1), plugins: [droplet(counts: {\"A\": 1})])\n");
+    assert_input_error(&o, &[&path, "physics.width", "> 0", "got -1"]);
+}
+
+#[test]
+fn zero_width() {
+    let (o, path, _tmp) =
+        run_bad("(physics: (width: 0), plugins: [droplet(counts: {\"A\": 1})])\n");
+    assert_input_error(&o, &[&path, "physics.width", "> 0", "got 0"]);
+}
+
+#[test]
+fn aspect_ratio_below_one() {
+    let (o, path, _tmp) = run_bad(
+        "(
+    populations: [(name: \"A\", aspect_ratio: 0.5)],
+    plugins: [droplet(counts: {\"A\": 1})],
+)
+",
+    );
+    assert_input_error(
+        &o,
+        &[&path, "populations[0].aspect_ratio", "≥ 1", "got 0.5"],
+    );
+}
+
+#[test]
+fn nan_stiffness() {
+    let (o, path, _tmp) =
+        run_bad("(physics: (stiffness: NaN), plugins: [droplet(counts: {\"A\": 1})])\n");
+    assert_input_error(&o, &[&path, "physics.stiffness", "finite", "got NaN"]);
+}
+
+#[test]
+fn droplet_of_zero_cells() {
+    let (o, path, _tmp) = run_bad("(plugins: [droplet(counts: {\"A\": 0, \"B\": 0})])\n");
+    assert_input_error(&o, &[&path, "droplet", "counts", "zero cells"]);
+}
+
+#[test]
+fn no_plugin_places_zero_cells() {
+    let (o, path, _tmp) = run_bad("(stop: (cells: 10))\n");
+    assert_input_error(&o, &[&path, "zero cells", "droplet"]);
+}
+
+#[test]
+fn stop_cells_below_the_initial_count() {
+    let (o, path, _tmp) =
+        run_bad("(stop: (cells: 5), plugins: [droplet(counts: {\"A\": 4, \"B\": 4})])\n");
+    assert_input_error(&o, &[&path, "stop.cells = 5", "never", "8 cells"]);
+}
+
+#[test]
+fn no_stop_condition() {
+    let (o, path, _tmp) = run_bad(
+        "(stop: (cells: None, time: None), plugins: [droplet(counts: {\"A\": 4, \"B\": 4})])\n",
+    );
+    assert_input_error(&o, &[&path, "stop", "cell count or a time"]);
+}
+
+#[test]
+fn droplet_names_an_undefined_population() {
+    let (o, path, _tmp) = run_bad("(plugins: [droplet(counts: {\"A\": 4, \"C\": 4})])\n");
+    assert_input_error(&o, &[&path, "droplet", "\"C\"", "does not define"]);
+}
+
+#[test]
+fn negative_until_time_with_equals() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let o = run_smoke(&out, &["--until-time=-1"]);
+    assert_input_error(&o, &["scenarios/smoke.ron", "stop.time", "> 0", "got -1"]);
+    assert!(!out.exists(), "bad input still created the output folder");
+}
+
+#[test]
+fn negative_until_time() {
+    let tmp = tempfile::tempdir().unwrap();
+    let o = run_smoke(&tmp.path().join("out"), &["--until-time", "-1"]);
+    assert_input_error(&o, &["stop.time", "got -1"]);
+}
+
+// ------------------------------------------------------------------ overwrite
+
+#[test]
+fn refuses_to_overwrite_without_force() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    assert_success(&run_smoke(&out, &[]), "first run");
+    let obs_path = out.join("observables.csv");
+    let before = std::fs::read(&obs_path).unwrap();
+    let mtime = std::fs::metadata(&obs_path).unwrap().modified().unwrap();
+    let run_ron = std::fs::read(out.join("run.ron")).unwrap();
+
+    let o = run_smoke(&out, &[]);
+    assert_input_error(&o, &["--force", &out.display().to_string(), "not empty"]);
+    assert!(
+        std::fs::read(&obs_path).unwrap() == before,
+        "observables.csv was rewritten"
+    );
+    assert_eq!(
+        std::fs::metadata(&obs_path).unwrap().modified().unwrap(),
+        mtime,
+        "observables.csv was touched"
+    );
+    assert!(
+        std::fs::read(out.join("run.ron")).unwrap() == run_ron,
+        "run.ron was rewritten"
+    );
+
+    // With --force the folder is rewritten, and no stale snapshot survives.
+    let stale = out.join("snapshots").join("frame_99999.csv");
+    std::fs::write(&stale, "stale\n").unwrap();
+    let o = run_smoke(&out, &["--force"]);
+    assert_success(&o, "run with --force");
+    assert!(!stale.exists(), "a stale snapshot survived --force");
+    assert!(
+        std::fs::read(&obs_path).unwrap() == before,
+        "the forced rerun gave a different observables.csv"
+    );
+}
+
+// ----------------------------------------------------------------------- help
+
+#[test]
+fn help_lists_every_option() {
+    let o = colony(["--help"]);
+    assert_success(&o, "--help");
+    let text = String::from_utf8_lossy(&o.stdout);
+    for opt in [
+        "--scenario",
+        "--out",
+        "--seed",
+        "--threads",
+        "--until-cells",
+        "--until-time",
+        "--force",
+    ] {
+        assert!(text.contains(opt), "--help does not mention {opt}:\n{text}");
+    }
+    assert!(text.contains("Exit codes"), "--help: {text}");
+}

@@ -1,0 +1,170 @@
+//! Engine tests through the public API: the schedule's order is unambiguous,
+//! and a free-growing colony grows at the rate the division rule implies.
+
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::ScheduleLabel;
+use colony::components::{CellId, GrowthRate, Position};
+use colony::engine::{Observe, SimStep};
+use colony::placement::spawn_root;
+use colony::run::build_app;
+use colony::scenario::{PluginRegistry, Scenario, ScenarioContext, ScenarioPlugin};
+use glam::DVec2;
+use serde::{Deserialize, Serialize};
+
+/// A test plugin: root cells on a square lattice, far apart (so colonies
+/// grow without touching each other for a while).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct Lattice {
+    side: usize,
+    spacing: f64,
+}
+
+impl ScenarioPlugin for Lattice {
+    fn place(&self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String> {
+        let l = ctx.populations.get(0).division_length;
+        for i in 0..self.side * self.side {
+            let p = DVec2::new((i % self.side) as f64, (i / self.side) as f64) * self.spacing;
+            spawn_root(world, p, 0.0, 0.5 * l, 0)?;
+        }
+        Ok(())
+    }
+}
+
+fn registry() -> PluginRegistry {
+    let mut r = colony::plugins::registry();
+    r.register::<Lattice>("lattice", "test lattice");
+    r
+}
+
+fn scenario(text: &str) -> Scenario {
+    let mut s = Scenario::parse(text, "test.ron", &registry()).unwrap();
+    s.resolve().unwrap();
+    s
+}
+
+#[test]
+fn schedules_have_no_ambiguous_system_order() {
+    let s = scenario(include_str!("../scenarios/smoke.ron"));
+    let mut app = build_app(&s, 1).unwrap();
+    let world = app.world_mut();
+    world.resource_scope(|world, mut schedules: Mut<Schedules>| {
+        for label in [SimStep.intern(), Observe.intern()] {
+            let schedule = schedules.get_mut(label).unwrap();
+            schedule
+                .initialize(world)
+                .unwrap_or_else(|e| panic!("{label:?}: {e:?}"));
+        }
+    });
+    // The check is live: a system that writes cell positions, unordered
+    // against the integrator, makes the step schedule fail to build.
+    fn unordered(mut q: Query<&mut Position>) {
+        for mut p in &mut q {
+            p.0.x += 0.0;
+        }
+    }
+    let mut app = build_app(&s, 1).unwrap();
+    app.add_systems(SimStep, unordered);
+    let world = app.world_mut();
+    world.resource_scope(|world, mut schedules: Mut<Schedules>| {
+        let result = schedules.get_mut(SimStep).unwrap().initialize(world);
+        assert!(result.is_err(), "an ambiguous order must be rejected");
+    });
+}
+
+/// The asymptotic growth rate λ of a colony whose cells divide after
+/// `τ = T/u`, `u ~ U[1/2, 3/2]` (a newborn of length L/2 grows to L at rate
+/// `g u` with `g = L/(2T)`), each daughter drawing independently: the root of
+/// the Euler–Lotka equation `2 E[exp(−λτ)] = 1`, solved by bisection with
+/// midpoint quadrature.
+fn expected_growth_rate(division_time: f64) -> f64 {
+    let lotka = |lambda: f64| {
+        let n = 20_000;
+        let mean: f64 = (0..n)
+            .map(|k| {
+                let u = 0.5 + (k as f64 + 0.5) / n as f64;
+                (-lambda * division_time / u).exp()
+            })
+            .sum::<f64>()
+            / n as f64;
+        2.0 * mean - 1.0
+    };
+    let (mut lo, mut hi) = (0.0, 2.0 / division_time);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if lotka(mid) > 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+#[test]
+fn free_colony_grows_at_the_rate_the_division_rule_implies() {
+    // Soft contacts (F0 = 1) keep Euler stable at a coarse step; growth does
+    // not depend on mechanics, so this changes nothing about the rate.
+    let s = scenario(
+        r#"(
+            populations: [(name: "A", aspect_ratio: 4)],
+            physics: (division_time: 100, stiffness: 1),
+            stepper: Euler(dt: 0.25),
+            stop: (cells: None, time: 5.5),
+            output: (frame_interval: 5.5, snapshot_interval: None),
+            plugins: [lattice(side: 20, spacing: 40)],
+        )"#,
+    );
+    let mut app = build_app(&s, 2).unwrap();
+    let world = app.world_mut();
+    let t_unit = 100.0;
+    let mut samples = Vec::new();
+    let mut cells = world.query::<&CellId>();
+    let mut rates = world.query::<&GrowthRate>();
+    // Initial rates are uniform on [g/2, 3g/2], g = L/(2T) = 0.02.
+    let r: Vec<f64> = rates.iter(world).map(|g| g.0).collect();
+    assert_eq!(r.len(), 400);
+    assert!(r.iter().all(|&g| (0.01..0.03).contains(&g)));
+    let mean = r.iter().sum::<f64>() / r.len() as f64;
+    assert!(
+        (mean - 0.02).abs() < 0.02 * 0.06,
+        "mean initial rate {mean}"
+    );
+    while world.resource::<colony::growth::SimClock>().t < 5.5 * t_unit {
+        world.run_schedule(SimStep);
+        let t = world.resource::<colony::growth::SimClock>().t;
+        samples.push((t, cells.iter(world).count() as f64));
+    }
+    // Fit ln N against t over the last 3 generations (the first ones carry the
+    // initial condition's synchronised ages).
+    let fit: Vec<(f64, f64)> = samples
+        .iter()
+        .filter(|(t, _)| *t >= 2.5 * t_unit)
+        .map(|&(t, n)| (t, n.ln()))
+        .collect();
+    let k = fit.len() as f64;
+    let (mt, my) = fit
+        .iter()
+        .fold((0.0, 0.0), |a, &(t, y)| (a.0 + t / k, a.1 + y / k));
+    let slope = fit.iter().map(|&(t, y)| (t - mt) * (y - my)).sum::<f64>()
+        / fit.iter().map(|&(t, _)| (t - mt).powi(2)).sum::<f64>();
+    let expected = expected_growth_rate(t_unit);
+    let naive = std::f64::consts::LN_2 / t_unit;
+    // The rule's rate is 5.6 % below ln 2 / T; the fit must tell them apart.
+    assert!(
+        (expected / naive - 0.9435).abs() < 1e-3,
+        "λT = {}",
+        expected * t_unit
+    );
+    let n_end = samples.last().unwrap().1;
+    eprintln!(
+        "growth rate: fitted/expected = {:.4}, fitted/(ln2/T) = {:.4}, N = {n_end}",
+        slope / expected,
+        slope / naive
+    );
+    assert!(n_end > 5000.0, "colony too small to fit: {n_end}");
+    assert!(
+        (slope / expected - 1.0).abs() < 0.02,
+        "growth rate {slope:.6e} vs expected {expected:.6e} (ln2/T = {naive:.6e}), N = {n_end}"
+    );
+}
