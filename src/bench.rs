@@ -2,7 +2,7 @@
 //! sizes and thread counts, with the time split by stage.
 //!
 //! A colony of the paper's kind (aspect ratios 2 and 10, well-mixed droplet)
-//! is grown once with a 100× shorter division time (so it takes seconds, not
+//! is grown once with a 400× shorter division time (so it takes seconds, not
 //! days); its cells are saved at each requested size, and each size is then
 //! stepped from that saved state with the real parameters.
 
@@ -52,6 +52,11 @@ pub struct BenchRow {
     pub stages: [f64; 5],
     /// Wall seconds of one output frame's measurements and files at this size.
     pub frame_s: f64,
+    /// Mean number of neighbours per cell that pass the centre-distance
+    /// test and get the full contact test.
+    pub near_per_cell: f64,
+    /// Mean number of overlapping neighbours per cell.
+    pub contacts_per_cell: f64,
 }
 
 fn scenario_text(division_time: f64, extra: &str) -> String {
@@ -79,13 +84,17 @@ fn load(text: &str) -> Result<Scenario, RunError> {
     Ok(s)
 }
 
+/// Division time of the fast-growing colony the benchmark grows (the real
+/// one is 1e4): growth per step is still only 2e-4 of a division length.
+const FAST_DIVISION_TIME: f64 = 25.0;
+
 /// Grow a droplet colony (fast growth) and save its cells at each size in `sizes` (ascending).
 pub fn grow_colonies(
     sizes: &[usize],
     threads: usize,
     log: impl Fn(&str),
 ) -> Result<Vec<Vec<SavedCell>>, RunError> {
-    let s = load(&scenario_text(100.0, "droplet()"))?;
+    let s = load(&scenario_text(FAST_DIVISION_TIME, "droplet()"))?;
     let mut app = build_app(&s, threads)?;
     let world = app.world_mut();
     let mut saved = Vec::new();
@@ -106,7 +115,7 @@ pub fn grow_colonies(
             "grew {} cells in {:.1} s (t/T = {:.2} at the fast rate)",
             cells.len(),
             start.elapsed().as_secs_f64(),
-            world.resource::<SimClock>().t / 100.0
+            world.resource::<SimClock>().t / FAST_DIVISION_TIME
         ));
         saved.push(cells);
     }
@@ -158,6 +167,24 @@ pub fn time_steps(
     let frame_start = Instant::now();
     world.run_schedule(crate::engine::Observe);
     let frame_s = frame_start.elapsed().as_secs_f64();
+    let grid = world.resource::<crate::neighbours::NeighbourGrid>();
+    let mut buf = Vec::new();
+    let near: usize = (0..grid.rods.len())
+        .map(|k| grid.near_pairs(k, 0, &mut buf))
+        .sum();
+    let n = grid.rods.len().max(1) as f64;
+    let law = world.resource::<crate::engine::Law>().0;
+    let contacts: usize = (0..grid.rods.len())
+        .map(|k| {
+            let c = grid.near_pairs(k, 0, &mut buf);
+            buf[..c]
+                .iter()
+                .filter(|&&m| {
+                    crate::mechanics::contact(&grid.rods[k], &grid.rods[m as usize], &law).is_some()
+                })
+                .count()
+        })
+        .sum();
     Ok(BenchRow {
         cells: cells.len(),
         threads,
@@ -172,19 +199,20 @@ pub fn time_steps(
             share(t.measure),
         ],
         frame_s,
+        near_per_cell: near as f64 / n,
+        contacts_per_cell: contacts as f64 / n,
     })
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str =
-    "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s";
+pub const BENCH_HEADER: &str = "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,contacts_per_cell";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4}",
+            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2}",
             self.cells,
             self.threads,
             self.steps,
@@ -195,7 +223,9 @@ impl BenchRow {
             s[2],
             s[3],
             s[4],
-            self.frame_s
+            self.frame_s,
+            self.near_per_cell,
+            self.contacts_per_cell
         )
     }
 }

@@ -100,13 +100,13 @@ pub fn measure_core(
     let mut same = vec![0u32; n];
     let mut other = vec![0u32; n];
     let mut overlap_sum = 0.0;
+    let mut near = Vec::new();
     for k in 0..n {
         let a = &grid.rods[k];
         let i = grid.source[k] as usize;
-        grid.for_each_candidate(grid.cell_of[k], |q| {
-            if q <= k {
-                return;
-            }
+        let count = grid.near_pairs(k, k + 1, &mut near);
+        for &q in &near[..count] {
+            let q = q as usize;
             if let Some(c) = contact(a, &grid.rods[q], law) {
                 let j = grid.source[q] as usize;
                 m.contacts += 1;
@@ -120,7 +120,7 @@ pub fn measure_core(
                     other[j] += 1;
                 }
             }
-        });
+        }
     }
     m.mean_overlap = if m.contacts > 0 {
         overlap_sum / m.contacts as f64

@@ -8,9 +8,9 @@
 //! (`δ = 0`) push along the normal of the other axis, towards the cell's own
 //! centre.
 //!
-//! The kernel computes every pair from both sides: each cell sums its own
-//! contacts in the grid's fixed order, so the result is bit-identical for any
-//! number of threads.
+//! The kernel evaluates each pair once, in fixed chunks of the grid's sorted
+//! order, and adds the results in a fixed order, so the forces are
+//! bit-identical for any number of threads.
 
 use crate::geometry::closest_points_segments;
 use crate::neighbours::{NeighbourGrid, Rod};
@@ -44,6 +44,8 @@ pub struct Contact {
     pub force: DVec2,
     /// Contact point on `a`'s axis, `p_a`.
     pub point: DVec2,
+    /// Contact point on `b`'s axis, `p_b` (where the reaction `−force` acts).
+    pub other_point: DVec2,
     /// Overlap `h = d − δ > 0`.
     pub overlap: f64,
 }
@@ -96,6 +98,13 @@ pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
     if sep.length_squared() >= reach * reach {
         return None;
     }
+    // Separating-axis checks, cheaper than closest points: every point of b
+    // lies at least |u_a × r| − h_b |u_a × u_b| from a's axis line (and the
+    // same with a and b swapped); no overlap if that exceeds d.
+    let sin = a.u.perp_dot(b.u).abs();
+    if a.u.perp_dot(sep).abs() - b.h * sin >= d || b.u.perp_dot(sep).abs() - a.h * sin >= d {
+        return None;
+    }
     let cp = closest_points_segments(a.c, a.u, a.h, b.c, b.u, b.h);
     let gap = cp.on_a - cp.on_b;
     let dist2 = gap.length_squared();
@@ -113,6 +122,7 @@ pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
     Some(Contact {
         force: magnitude * normal,
         point: cp.on_a,
+        other_point: cp.on_b,
         overlap,
     })
 }
@@ -125,60 +135,101 @@ pub struct ContactForces {
     /// Net torque `τ_i` (z component).
     pub torque: Vec<f64>,
     sorted: Vec<(DVec2, f64)>,
+    chunks: Vec<ChunkScratch>,
 }
 
-/// Smallest number of cells the force kernel splits across threads.
-pub const PARALLEL_MIN_CELLS: usize = 128;
-
-/// Cells per parallel task for `n` cells on `threads` threads: about four
-/// tasks per thread (for balance), at least 32 cells each.
-fn chunk_size(n: usize, threads: usize) -> usize {
-    n.div_ceil(4 * threads.max(1)).max(32)
+/// Per-chunk scratch of the force kernel, kept between steps.
+#[derive(Clone, Debug, Default)]
+struct ChunkScratch {
+    /// Candidate buffer of [`NeighbourGrid::near_pairs`].
+    near: Vec<u32>,
+    /// Reactions on rods beyond the chunk: (sorted index, force, torque).
+    remote: Vec<(u32, DVec2, f64)>,
 }
 
-/// Sum the contact force and torque of sorted rod `k` over its grid neighbours.
-#[inline]
-fn sum_contacts(grid: &NeighbourGrid, k: usize, law: &ContactLaw) -> (DVec2, f64) {
-    let a = &grid.rods[k];
-    let mut f = DVec2::ZERO;
-    let mut tau = 0.0;
-    grid.for_each_candidate(grid.cell_of[k], |m| {
-        if m != k
-            && let Some(c) = contact(a, &grid.rods[m], law)
-        {
-            f += c.force;
-            tau += (c.point - a.c).perp_dot(c.force);
+/// Rods per task of the force kernel. Fixed, so that the work of every
+/// chunk, and the order in which results are added, is the same for any
+/// number of threads.
+pub const KERNEL_CHUNK: usize = 256;
+
+/// Smallest number of rods the force kernel spreads across threads.
+pub const PARALLEL_MIN_CELLS: usize = 2 * KERNEL_CHUNK;
+
+/// Contacts of the rods of one chunk (sorted indices `base..base + out.len()`)
+/// with every rod after them in sorted order: each pair is evaluated once.
+/// Actions and reactions on rods inside the chunk go into `out`; reactions on
+/// rods after the chunk go into `scratch.remote`, in evaluation order.
+fn chunk_contacts(
+    grid: &NeighbourGrid,
+    law: &ContactLaw,
+    base: usize,
+    out: &mut [(DVec2, f64)],
+    scratch: &mut ChunkScratch,
+) {
+    let end = base + out.len();
+    scratch.remote.clear();
+    for k in base..end {
+        let a = &grid.rods[k];
+        let count = grid.near_pairs(k, k + 1, &mut scratch.near);
+        for &m in &scratch.near[..count] {
+            let m = m as usize;
+            let b = &grid.rods[m];
+            if let Some(c) = contact(a, b, law) {
+                let slot = &mut out[k - base];
+                slot.0 += c.force;
+                slot.1 += (c.point - a.c).perp_dot(c.force);
+                let reaction = (m, -c.force, (c.other_point - b.c).perp_dot(-c.force));
+                if m < end {
+                    let slot = &mut out[m - base];
+                    slot.0 += reaction.1;
+                    slot.1 += reaction.2;
+                } else {
+                    scratch.remote.push((m as u32, reaction.1, reaction.2));
+                }
+            }
         }
-    });
-    (f, tau)
+    }
 }
 
 impl ContactForces {
-    /// Evaluate every cell's contacts on `grid`, using `pool` when given
-    /// (the result does not depend on it).
+    /// Evaluate every cell's contacts on `grid`, using `pool` when given.
+    /// The result is bit-identical with or without a pool and for any
+    /// number of threads: chunks are fixed, and reactions across chunks are
+    /// added afterwards in chunk order.
     pub fn compute(&mut self, grid: &NeighbourGrid, law: &ContactLaw, pool: Option<&TaskPool>) {
         let n = grid.rods.len();
         self.sorted.clear();
         self.sorted.resize(n, (DVec2::ZERO, 0.0));
+        let chunks = n.div_ceil(KERNEL_CHUNK);
+        if self.chunks.len() < chunks {
+            self.chunks.resize_with(chunks, ChunkScratch::default);
+        }
+        let work = self
+            .sorted
+            .chunks_mut(KERNEL_CHUNK)
+            .zip(self.chunks.iter_mut())
+            .enumerate();
         match pool {
             Some(pool) if n >= PARALLEL_MIN_CELLS => {
-                // The pool's threads plus the calling thread, which helps.
-                let chunk_len = chunk_size(n, pool.thread_num() + 1);
                 pool.scope(|s| {
-                    for (chunk, out) in self.sorted.chunks_mut(chunk_len).enumerate() {
+                    for (c, (out, scratch)) in work {
                         s.spawn(async move {
-                            let base = chunk * chunk_len;
-                            for (o, slot) in out.iter_mut().enumerate() {
-                                *slot = sum_contacts(grid, base + o, law);
-                            }
+                            chunk_contacts(grid, law, c * KERNEL_CHUNK, out, scratch);
                         });
                     }
                 });
             }
             _ => {
-                for (k, slot) in self.sorted.iter_mut().enumerate() {
-                    *slot = sum_contacts(grid, k, law);
+                for (c, (out, scratch)) in work {
+                    chunk_contacts(grid, law, c * KERNEL_CHUNK, out, scratch);
                 }
+            }
+        }
+        for scratch in &self.chunks[..chunks] {
+            for &(m, f, t) in &scratch.remote {
+                let slot = &mut self.sorted[m as usize];
+                slot.0 += f;
+                slot.1 += t;
             }
         }
         self.force.clear();

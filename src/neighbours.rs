@@ -124,10 +124,15 @@ impl std::fmt::Display for GridError {
 pub struct NeighbourGrid {
     /// Rods sorted by grid cell (row-major), stable within a cell.
     pub rods: Vec<Rod>,
+    /// Centre x of each sorted rod (a packed copy for the candidate scan).
+    pub cx: Vec<f64>,
+    /// Centre y of each sorted rod.
+    pub cy: Vec<f64>,
+    /// `h + d/2` of each sorted rod: two rods can touch only if their
+    /// centres are closer than the sum of their `radius` values.
+    pub radius: Vec<f64>,
     /// Packed index (into [`CellState`]) of each sorted rod.
     pub source: Vec<u32>,
-    /// Grid cell of each sorted rod.
-    pub cell_of: Vec<u32>,
     /// `cell_start[c]..cell_start[c + 1]` are the sorted rods in grid cell `c`.
     pub cell_start: Vec<u32>,
     /// Grid columns.
@@ -138,11 +143,16 @@ pub struct NeighbourGrid {
     pub cell_size: f64,
     /// Lower-left corner of the grid.
     pub origin: DVec2,
+    /// Largest axis half-length (plus half the skin): the reach of a rod `i`
+    /// is `h_i + hmax + d`.
+    pub hmax: f64,
+    /// Width `d` the grid was built for.
+    pub width: f64,
     scratch_cell: Vec<u32>,
 }
 
-/// Extra margin added to the grid cell size beyond the longest rod, in `d`,
-/// so that candidate pairs stay valid for the small moves within one step.
+/// Extra margin added to the reach of every rod, in `d`, so that candidate
+/// pairs stay valid for the small moves within one step.
 pub const GRID_SKIN: f64 = 0.1;
 
 impl NeighbourGrid {
@@ -150,8 +160,10 @@ impl NeighbourGrid {
     pub fn rebuild(&mut self, state: &CellState, width: f64) -> Result<(), GridError> {
         let n = state.len();
         self.rods.clear();
+        self.cx.clear();
+        self.cy.clear();
+        self.radius.clear();
         self.source.clear();
-        self.cell_of.clear();
         self.cell_start.clear();
         self.scratch_cell.clear();
         if n == 0 {
@@ -172,9 +184,12 @@ impl NeighbourGrid {
             lmax = lmax.max(l);
         }
         // Two rods interact only if their centres are closer than
-        // h_i + h_j + d <= l_max, so 3x3 neighbourhoods of cells of side
-        // >= l_max hold every candidate.
-        let size = lmax + GRID_SKIN * width;
+        // h_i + h_j + d <= h_i + h_max + d. Grid cells are a quarter of the
+        // longest rod (at least d); each rod scans the block of cells that
+        // covers its own reach, so short rods scan far fewer candidates.
+        let size = (0.25 * lmax).max(width);
+        let hmax = 0.5 * (lmax - width).max(0.0);
+        self.hmax = hmax + 0.5 * GRID_SKIN * width;
         let span = hi - lo;
         let nx = (span.x / size).floor() as usize + 1;
         let ny = (span.y / size).floor() as usize + 1;
@@ -188,6 +203,7 @@ impl NeighbourGrid {
         self.ny = ny;
         self.cell_size = size;
         self.origin = lo;
+        self.width = width;
         let inv = 1.0 / size;
         self.cell_start.resize(nx * ny + 1, 0);
         for &p in &state.pos {
@@ -201,40 +217,77 @@ impl NeighbourGrid {
             self.cell_start[c + 1] += self.cell_start[c];
         }
         self.rods.resize(n, Rod::default());
+        self.cx.resize(n, 0.0);
+        self.cy.resize(n, 0.0);
+        self.radius.resize(n, 0.0);
         self.source.resize(n, 0);
-        self.cell_of.resize(n, 0);
         // Fill with a running cursor per cell (reuse the start array shifted by one).
         let mut cursor: Vec<u32> = self.cell_start[..nx * ny].to_vec();
         for i in 0..n {
             let c = self.scratch_cell[i] as usize;
             let k = cursor[c] as usize;
             cursor[c] += 1;
-            self.rods[k] = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+            let rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+            self.cx[k] = rod.c.x;
+            self.cy[k] = rod.c.y;
+            self.radius[k] = rod.h + 0.5 * width;
+            self.rods[k] = rod;
             self.source[k] = i as u32;
-            self.cell_of[k] = c as u32;
         }
         Ok(())
     }
 
-    /// Call `f(k)` for every sorted rod `k` in the 3x3 block of grid cells around grid cell `cell`,
-    /// in a fixed order (rows bottom to top, columns left to right, rods in sorted order).
+    /// Call `f(a, b)` for each row of the block of grid cells covering
+    /// sorted rod `i`'s reach `h_i + hmax + d`: the rods `a..b` (in sorted
+    /// order) have their centres in that row's part of the block. Rows go
+    /// bottom to top, so the candidates come in a fixed order; `i` itself is
+    /// among them.
     #[inline]
-    pub fn for_each_candidate(&self, cell: u32, mut f: impl FnMut(usize)) {
-        let cell = cell as usize;
-        let cx = cell % self.nx;
-        let cy = cell / self.nx;
-        let x0 = cx.saturating_sub(1);
-        let x1 = (cx + 1).min(self.nx - 1);
-        let y0 = cy.saturating_sub(1);
-        let y1 = (cy + 1).min(self.ny - 1);
+    pub fn for_each_candidate_run(&self, i: usize, mut f: impl FnMut(usize, usize)) {
+        let rod = &self.rods[i];
+        let reach = rod.h + self.hmax + self.width;
+        let inv = 1.0 / self.cell_size;
+        let rel = rod.c - self.origin;
+        let cell = |v: f64, n: usize| ((v * inv).max(0.0) as usize).min(n - 1);
+        let x0 = cell(rel.x - reach, self.nx);
+        let x1 = cell(rel.x + reach, self.nx);
+        let y0 = cell(rel.y - reach, self.ny);
+        let y1 = cell(rel.y + reach, self.ny);
         for y in y0..=y1 {
             // Cells x0..=x1 of one row are contiguous in the sorted order.
             let a = self.cell_start[y * self.nx + x0] as usize;
             let b = self.cell_start[y * self.nx + x1 + 1] as usize;
-            for k in a..b {
-                f(k);
-            }
+            f(a, b);
         }
+    }
+
+    /// Collect every sorted rod `m != i`, `m >= first`, whose centre is
+    /// closer to `i`'s than the sum of their radii (`h + d/2`), the pairs
+    /// that can touch, into `buf[..count]` in a fixed order, and return
+    /// `count`. A branch-free scan over packed coordinates; `buf` only grows.
+    #[inline]
+    pub fn near_pairs(&self, i: usize, first: usize, buf: &mut Vec<u32>) -> usize {
+        let (x, y, r) = (self.cx[i], self.cy[i], self.radius[i]);
+        let mut n = 0;
+        self.for_each_candidate_run(i, |a, b| {
+            let a = a.max(first);
+            if a >= b {
+                return;
+            }
+            if buf.len() < n + (b - a) {
+                buf.resize(2 * (n + (b - a)), 0);
+            }
+            for m in a..b {
+                let dx = x - self.cx[m];
+                let dy = y - self.cy[m];
+                let reach = r + self.radius[m];
+                let keep = (dx * dx + dy * dy < reach * reach) & (m != i);
+                // Always written; kept only if `n` advances.
+                buf[n] = m as u32;
+                n += keep as usize;
+            }
+        });
+        n
     }
 }
 
@@ -264,11 +317,15 @@ mod tests {
         for k in 0..n {
             let i = grid.source[k] as usize;
             let mut found = vec![false; n];
-            grid.for_each_candidate(grid.cell_of[k], |m| found[grid.source[m] as usize] = true);
+            let mut near = Vec::new();
+            let count = grid.near_pairs(k, 0, &mut near);
+            for &m in &near[..count] {
+                found[grid.source[m as usize] as usize] = true;
+            }
             for (j, &seen) in found.iter().enumerate() {
                 let reach =
                     0.5 * (state.len[i] - 1.0).max(0.0) + 0.5 * (state.len[j] - 1.0).max(0.0) + 1.0;
-                if (state.pos[i] - state.pos[j]).length() < reach {
+                if i != j && (state.pos[i] - state.pos[j]).length() < reach {
                     assert!(seen, "pair {i},{j} missed");
                 }
             }
