@@ -57,6 +57,8 @@ pub struct BenchRow {
     pub near_per_cell: f64,
     /// Mean number of overlapping neighbours per cell.
     pub contacts_per_cell: f64,
+    /// Mean and largest overlap at the end of the timed steps, in `d`.
+    pub overlap: (f64, f64),
 }
 
 fn scenario_text(division_time: f64, extra: &str) -> String {
@@ -167,6 +169,19 @@ pub fn time_steps(
     let frame_start = Instant::now();
     world.run_schedule(crate::engine::Observe);
     let frame_s = frame_start.elapsed().as_secs_f64();
+    let column = |name: &str| {
+        world
+            .resource::<crate::output::FrameRecord>()
+            .columns
+            .iter()
+            .find(|c| c.0 == name)
+            .and_then(|c| match c.1 {
+                crate::output::Value::Float(x) => Some(x),
+                _ => None,
+            })
+            .unwrap_or(f64::NAN)
+    };
+    let overlap = (column("mean_overlap"), column("max_overlap"));
     let grid = world.resource::<crate::neighbours::NeighbourGrid>();
     let mut buf = Vec::new();
     let near: usize = (0..grid.rods.len())
@@ -201,18 +216,19 @@ pub fn time_steps(
         frame_s,
         near_per_cell: near as f64 / n,
         contacts_per_cell: contacts as f64 / n,
+        overlap,
     })
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,contacts_per_cell";
+pub const BENCH_HEADER: &str = "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,contacts_per_cell,mean_overlap,max_overlap";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2}",
+            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.4},{:.4}",
             self.cells,
             self.threads,
             self.steps,
@@ -225,7 +241,9 @@ impl BenchRow {
             s[4],
             self.frame_s,
             self.near_per_cell,
-            self.contacts_per_cell
+            self.contacts_per_cell,
+            self.overlap.0,
+            self.overlap.1
         )
     }
 }

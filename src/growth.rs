@@ -200,6 +200,10 @@ pub fn divide_cells(
     mut failure: ResMut<SimFailure>,
     mut count: ResMut<crate::engine::CellCount>,
 ) {
+    // A failed step did not advance the cells; nothing divides in it.
+    if failure.0.is_some() {
+        return;
+    }
     for (mut pos, theta, mut len, mut rate, pop, mut id) in &mut cells {
         let info = populations.get(pop.0);
         if len.0 < info.division_length {

@@ -541,3 +541,60 @@ impl Scenario {
         to_ron(&settings)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings(text: &str) -> ScenarioSettings {
+        ron_options().from_str(text).unwrap()
+    }
+
+    #[test]
+    fn growth_protocols_set_the_mean_rates() {
+        // Equal division time: g_X = L_X / (2T), so both divide after T.
+        let s = settings(
+            "(populations: [(name: \"A\", aspect_ratio: 2), (name: \"B\", aspect_ratio: 10)])",
+        );
+        let t = s.population_table();
+        assert_eq!(t.list[0].mean_rate, Some(2.0 / 2e4));
+        assert_eq!(t.list[1].mean_rate, Some(10.0 / 2e4));
+        // Equal elongation rate: the longer type's rate for both by default...
+        let s = settings(
+            "(populations: [(name: \"A\", aspect_ratio: 2), (name: \"B\", aspect_ratio: 10)], protocol: EqualElongationRate())",
+        );
+        let t = s.population_table();
+        assert_eq!(t.list[0].mean_rate, Some(10.0 / 2e4));
+        assert_eq!(t.list[1].mean_rate, Some(10.0 / 2e4));
+        // ...or a given one; passive populations never grow.
+        let s = settings(
+            "(populations: [(name: \"A\", aspect_ratio: 2), (name: \"P\", aspect_ratio: 6, passive: true)], protocol: EqualElongationRate(rate: 0.003))",
+        );
+        let t = s.population_table();
+        assert_eq!(t.list[0].mean_rate, Some(0.003));
+        assert_eq!(t.list[1].mean_rate, None);
+        assert_eq!(t.list[1].division_length, 6.0);
+    }
+
+    #[test]
+    fn defaults_are_the_papers() {
+        let s = settings("()");
+        assert_eq!(s.physics, Physics::default());
+        assert_eq!(s.stepper, StepperSpec::Euler { dt: 0.005 });
+        assert_eq!(s.stop.cells, Some(25_000));
+        assert_eq!(s.redraw, RateRedraw::BothDaughters);
+        assert!(s.validate().is_ok());
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let mut s = settings("()");
+        s.output.snapshot_interval = Some(0.25);
+        s.output.frame_interval = 0.1;
+        let e = s.validate().unwrap_err();
+        assert!(e.contains("output.snapshot_interval"), "{e}");
+        let mut s = settings("()");
+        s.populations[1].name = "B C".into();
+        assert!(s.validate().unwrap_err().contains("populations[1].name"));
+    }
+}
