@@ -139,7 +139,7 @@ impl ScenarioPlugin for Droplet {
         Ok(())
     }
 
-    fn place(&self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String> {
+    fn place(&mut self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String> {
         let pops = ctx.populations;
         let radius = self.radius.ok_or("radius was not resolved")?;
         let centre = DVec2::new(self.centre.0, self.centre.1);

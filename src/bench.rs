@@ -27,7 +27,7 @@ struct SavedCells {
 }
 
 impl ScenarioPlugin for SavedCells {
-    fn place(&self, world: &mut World, _ctx: &ScenarioContext) -> Result<(), String> {
+    fn place(&mut self, world: &mut World, _ctx: &ScenarioContext) -> Result<(), String> {
         for &(x, y, th, l, pop) in &self.cells {
             spawn_root(world, DVec2::new(x, y), th, l, pop)?;
         }
@@ -96,8 +96,8 @@ pub fn grow_colonies(
     threads: usize,
     log: impl Fn(&str),
 ) -> Result<Vec<Vec<SavedCell>>, RunError> {
-    let s = load(&scenario_text(FAST_DIVISION_TIME, "droplet()"))?;
-    let mut app = build_app(&s, threads)?;
+    let mut s = load(&scenario_text(FAST_DIVISION_TIME, "droplet()"))?;
+    let mut app = build_app(&mut s, threads)?;
     let world = app.world_mut();
     let mut saved = Vec::new();
     let start = Instant::now();
@@ -138,8 +138,8 @@ pub fn time_steps(
             crate::scenario::to_ron(&cells.to_vec())
         ),
     );
-    let s = load(&text)?;
-    let mut app = build_app(&s, threads)?;
+    let mut s = load(&text)?;
+    let mut app = build_app(&mut s, threads)?;
     let world = app.world_mut();
     // Warm up (first run builds the schedule and sizes the buffers).
     for _ in 0..3 {

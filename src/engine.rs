@@ -18,7 +18,9 @@ use crate::neighbours::{CellState, NeighbourGrid};
 use crate::params::Physics;
 use bevy_app::{App, Plugin};
 use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::IntoScheduleConfigs;
 use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings, ScheduleLabel, SingleThreadedExecutor};
+use bevy_ecs::system::ScheduleSystem;
 use bevy_tasks::{TaskPool, TaskPoolBuilder};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -56,6 +58,34 @@ pub enum ObserveSystems {
     Compute,
     /// Write the record, snapshots and lineage.
     Write,
+}
+
+/// One measurement's place in the order of [`ObserveSystems::Compute`]:
+/// measurements write their columns in slot order (slot 0 is the core
+/// observables), so the columns of `observables.csv` come in a fixed order.
+#[derive(SystemSet, Debug, Clone, PartialEq, Eq, Hash)]
+pub struct MeasurementSlot(pub u32);
+
+/// How many measurement slots are in use.
+#[derive(Resource, Default, Debug, Clone, Copy)]
+struct MeasurementSlots(u32);
+
+/// Add `system` as a measurement of each output frame: it runs in
+/// [`ObserveSystems::Compute`] after every measurement added before it, and
+/// may read [`FrameCells`] and push columns into
+/// [`crate::output::FrameRecord`].
+pub fn add_measurement<M>(app: &mut App, system: impl IntoScheduleConfigs<ScheduleSystem, M>) {
+    let world = app.world_mut();
+    let slot = world
+        .get_resource_or_insert_with(MeasurementSlots::default)
+        .0;
+    world.resource_mut::<MeasurementSlots>().0 = slot + 1;
+    let set = MeasurementSlot(slot);
+    if slot > 0 {
+        app.configure_sets(Observe, set.clone().after(MeasurementSlot(slot - 1)));
+    }
+    app.configure_sets(Observe, set.clone().in_set(ObserveSystems::Compute));
+    app.add_systems(Observe, system.in_set(set));
 }
 
 /// Worker threads for the force kernel.

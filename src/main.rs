@@ -175,7 +175,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         progress: (!cli.quiet).then_some(Duration::from_secs(5)),
         interrupt,
     };
-    let summary = run(&scenario, &opts)?;
+    let summary = run(&mut scenario, &opts)?;
     if !cli.quiet {
         let secs = summary.wall.as_secs_f64();
         eprintln!(

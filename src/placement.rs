@@ -17,6 +17,24 @@ pub struct RootIds(pub u64);
 /// Most root cells a run may place (24 bits of the id).
 pub const MAX_ROOTS: u64 = 1 << 23;
 
+/// A cell to place, with an identity of its own (a restart) or a fresh one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellSpec {
+    /// Centre.
+    pub pos: DVec2,
+    /// Axis angle.
+    pub theta: f64,
+    /// Tip-to-tip length.
+    pub len: f64,
+    /// Population index.
+    pub pop: u16,
+    /// Identity kept from elsewhere (e.g. a snapshot): id and parent. `None`:
+    /// a fresh root id.
+    pub identity: Option<(u64, Option<u64>)>,
+    /// Elongation rate; `None` draws one (for a growing population).
+    pub rate: Option<f64>,
+}
+
 /// Spawn a root cell (no parent, born at `t = 0`) of population `pop`.
 /// A growing population's cell gets a [`GrowthRate`] drawn from
 /// `[g/2, 3g/2]` by its own generator; a passive one gets none.
@@ -27,39 +45,106 @@ pub fn spawn_root(
     len: f64,
     pop: u16,
 ) -> Result<Entity, String> {
+    spawn_cell(
+        world,
+        CellSpec {
+            pos,
+            theta,
+            len,
+            pop,
+            identity: None,
+            rate: None,
+        },
+    )
+}
+
+/// Spawn the cell `spec`, born at `t = 0`. With an identity, later fresh
+/// root ids start above its root. A growing population's cell gets its given
+/// rate or one drawn from `[g/2, 3g/2]`; a passive one never gets a
+/// [`GrowthRate`].
+pub fn spawn_cell(world: &mut World, spec: CellSpec) -> Result<Entity, String> {
     let mut roots = world.get_resource_or_insert_with(RootIds::default);
-    if roots.0 >= MAX_ROOTS {
-        return Err(format!("a run can place at most {MAX_ROOTS} cells"));
-    }
-    let id = CellId::root_id(roots.0);
-    roots.0 += 1;
+    let (id, parent) = match spec.identity {
+        Some((id, parent)) => {
+            let root = (id >> crate::components::PATH_BITS).saturating_sub(1);
+            if id >> crate::components::PATH_BITS == 0 {
+                return Err(format!(
+                    "id {id} is not a colony cell id (its root part is 0)"
+                ));
+            }
+            roots.0 = roots.0.max(root + 1);
+            (id, parent)
+        }
+        None => {
+            if roots.0 >= MAX_ROOTS {
+                return Err(format!("a run can place at most {MAX_ROOTS} cells"));
+            }
+            let id = CellId::root_id(roots.0);
+            roots.0 += 1;
+            (id, None)
+        }
+    };
     let seed = world.resource::<RunSeed>().0;
-    let mean = world.resource::<Populations>().get(pop).mean_rate;
+    let mean = world.resource::<Populations>().get(spec.pop).mean_rate;
     let cell = (
-        Position(pos),
-        Orientation(theta),
-        Length(len),
-        Population(pop),
+        Position(spec.pos),
+        Orientation(spec.theta),
+        Length(spec.len),
+        Population(spec.pop),
         CellId {
             id,
-            parent: None,
+            parent,
             born: 0.0,
         },
     );
     let entity = match mean {
         Some(g) => {
-            let rate = draw_rate(&mut cell_rng(seed, id, Stream::InitialRate), g);
+            let rate = spec
+                .rate
+                .unwrap_or_else(|| draw_rate(&mut cell_rng(seed, id, Stream::InitialRate), g));
             world.spawn((cell, GrowthRate(rate))).id()
         }
         None => world.spawn(cell).id(),
     };
     world.resource_mut::<Births>().0.push(Birth {
         id,
-        parent: None,
-        population: pop,
+        parent,
+        population: spec.pop,
         born: 0.0,
     });
     Ok(entity)
+}
+
+/// Every pair of cells in `world` that overlaps by more than `tolerance`
+/// (in `d`), as `(entity, entity, overlap)`, deepest first.
+pub fn overlapping_pairs(world: &mut World, tolerance: f64) -> Vec<(Entity, Entity, f64)> {
+    let physics = world.resource::<Physics>().clone();
+    let law = ContactLaw::new(physics.width, physics.stiffness);
+    let mut state = CellState::default();
+    let mut q = world.query::<(Entity, &Position, &Orientation, &Length, &Population)>();
+    for (e, p, o, l, pop) in q.iter(world) {
+        state.push(e, p.0, o.0, l.0, 0.0, pop.0);
+    }
+    let mut grid = NeighbourGrid::default();
+    if grid.rebuild(&state, physics.width).is_err() {
+        return Vec::new();
+    }
+    let mut near = Vec::new();
+    let mut pairs = Vec::new();
+    for k in 0..grid.rods.len() {
+        let count = grid.near_pairs(k, k + 1, &mut near);
+        for &m in &near[..count] {
+            if let Some(c) = crate::mechanics::contact(&grid.rods[k], &grid.rods[m as usize], &law)
+                && c.overlap > tolerance
+            {
+                let a = state.entity[grid.source[k] as usize];
+                let b = state.entity[grid.source[m as usize] as usize];
+                pairs.push((a, b, c.overlap));
+            }
+        }
+    }
+    pairs.sort_by(|x, y| y.2.total_cmp(&x.2));
+    pairs
 }
 
 /// Settings of a relaxation with growth.

@@ -151,7 +151,7 @@ pub fn prepare_output_dir(dir: &Path, force: bool) -> Result<(), RunError> {
 
 /// Build the app for `scenario`: engine, resources, plugins' systems, and
 /// the cells placed. The output files are not opened.
-pub fn build_app(scenario: &Scenario, threads: usize) -> Result<App, RunError> {
+pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunError> {
     let s = &scenario.settings;
     let populations = s.population_table();
     let mut app = App::empty();
@@ -184,10 +184,10 @@ pub fn build_app(scenario: &Scenario, threads: usize) -> Result<App, RunError> {
                 begin_frame_record
                     .in_set(ObserveSystems::Begin)
                     .after(crate::engine::pack_frame_cells),
-                crate::measure::record_core_observables.in_set(ObserveSystems::Compute),
                 write_frame_files.in_set(ObserveSystems::Write),
             ),
         );
+    crate::engine::add_measurement(&mut app, crate::measure::record_core_observables);
     for entry in &scenario.plugins {
         entry.plugin.build(&mut app);
     }
@@ -198,14 +198,24 @@ pub fn build_app(scenario: &Scenario, threads: usize) -> Result<App, RunError> {
         physics: &s.physics,
         populations: &populations,
         seed: s.seed,
+        base_dir: &scenario.base_dir,
     };
-    for (i, entry) in scenario.plugins.iter().enumerate() {
+    // Which plugin placed each cell, to report overlaps between plugins.
+    let mut placed_by: std::collections::HashMap<Entity, usize> = Default::default();
+    for (i, entry) in scenario.plugins.iter_mut().enumerate() {
         entry.plugin.place(world, &ctx).map_err(|e| {
             RunError::Input(format!(
                 "{}: plugins[{i}] ({}): {e}",
                 scenario.source, entry.name
             ))
         })?;
+        let mut q = world.query_filtered::<Entity, With<crate::components::CellId>>();
+        for e in q.iter(world) {
+            placed_by.entry(e).or_insert(i);
+        }
+    }
+    if scenario.plugins.len() > 1 {
+        check_plugins_do_not_overlap(world, scenario, &placed_by, &populations)?;
     }
     let n = world
         .query::<&crate::components::Position>()
@@ -239,8 +249,45 @@ pub fn build_app(scenario: &Scenario, threads: usize) -> Result<App, RunError> {
     Ok(app)
 }
 
+/// Overlap (in `d`) above which cells placed by two different plugins are an error.
+pub const PLUGIN_OVERLAP_TOLERANCE: f64 = 1e-9;
+
+fn check_plugins_do_not_overlap(
+    world: &mut World,
+    scenario: &Scenario,
+    placed_by: &std::collections::HashMap<Entity, usize>,
+    populations: &crate::params::Populations,
+) -> Result<(), RunError> {
+    let pairs = crate::placement::overlapping_pairs(world, PLUGIN_OVERLAP_TOLERANCE);
+    let clash = pairs
+        .iter()
+        .find(|(a, b, _)| placed_by.get(a) != placed_by.get(b));
+    if let Some(&(a, b, h)) = clash {
+        let describe = |e: Entity| {
+            let i = placed_by.get(&e).copied().unwrap_or(0);
+            let p = world
+                .get::<crate::components::Position>(e)
+                .map_or(glam::DVec2::ZERO, |p| p.0);
+            let pop = world
+                .get::<crate::components::Population>(e)
+                .map_or("?".to_string(), |p| populations.get(p.0).name.clone());
+            (
+                i,
+                format!("a cell of population {pop} at ({:.2}, {:.2})", p.x, p.y),
+            )
+        };
+        let ((i, da), (j, db)) = (describe(a), describe(b));
+        let (first, second) = (i.min(j), i.max(j));
+        return Err(RunError::Input(format!(
+            "{}: plugins[{first}] ({}) and plugins[{second}] ({}) place overlapping cells: {da} and {db} overlap by {h:.3} d; give the later plugin room (e.g. a larger radius or another centre)",
+            scenario.source, scenario.plugins[first].name, scenario.plugins[second].name
+        )));
+    }
+    Ok(())
+}
+
 /// Run `scenario` (already loaded, resolved and validated) to its stop condition.
-pub fn run(scenario: &Scenario, opts: &RunOptions) -> Result<RunSummary, RunError> {
+pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let mut app = build_app(scenario, opts.threads)?;
     prepare_output_dir(&opts.out, opts.force)?;
     let provenance = format!(

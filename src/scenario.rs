@@ -36,6 +36,9 @@ pub struct PopulationSpec {
     /// Passive rods never grow or divide (tracers); default `false`.
     #[serde(default)]
     pub passive: bool,
+    /// This population's growth protocol, overriding the scenario's `protocol`.
+    #[serde(default)]
+    pub protocol: Option<GrowthProtocol>,
 }
 
 /// How the mean elongation rates of the populations are set.
@@ -142,11 +145,13 @@ impl Default for ScenarioSettings {
                     name: "A".into(),
                     aspect_ratio: 2.0,
                     passive: false,
+                    protocol: None,
                 },
                 PopulationSpec {
                     name: "B".into(),
                     aspect_ratio: 10.0,
                     passive: false,
+                    protocol: None,
                 },
             ],
             protocol: GrowthProtocol::default(),
@@ -209,6 +214,8 @@ pub struct ScenarioContext<'a> {
     pub populations: &'a Populations,
     /// The run seed.
     pub seed: u64,
+    /// Folder of the scenario file: relative paths in plugin settings start here.
+    pub base_dir: &'a Path,
 }
 
 /// A scenario plugin: settings read from the scenario file, cells placed
@@ -219,8 +226,11 @@ pub trait ScenarioPlugin: PluginSettings + Send + Sync + 'static {
     fn resolve(&mut self, _ctx: &ScenarioContext) -> Result<(), String> {
         Ok(())
     }
-    /// Place cells into `world` (placement runs in the order the file lists plugins).
-    fn place(&self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String>;
+    /// Place cells into `world` (placement runs in the order the file lists
+    /// plugins). Settings that depend on what was placed before (a ring's
+    /// radius around a droplet) are filled in here, so that the resolved
+    /// scenario written to `run.ron` repeats the run exactly.
+    fn place(&mut self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String>;
     /// Add systems or resources of the plugin's own (measurements, forces…).
     fn build(&self, _app: &mut App) {}
 }
@@ -274,6 +284,8 @@ pub struct PluginEntry {
 pub struct Scenario {
     /// Where it was read from (for messages).
     pub source: String,
+    /// Folder relative paths in the scenario are resolved against.
+    pub base_dir: std::path::PathBuf,
     /// Its settings.
     pub settings: ScenarioSettings,
     /// Its plugins, in placement order.
@@ -356,6 +368,11 @@ impl ScenarioSettings {
         if let GrowthProtocol::EqualElongationRate { rate: Some(g) } = self.protocol {
             positive(g, "protocol.rate")?;
         }
+        for (i, pop) in self.populations.iter().enumerate() {
+            if let Some(GrowthProtocol::EqualElongationRate { rate: Some(g) }) = pop.protocol {
+                positive(g, &format!("populations[{i}].protocol.rate"))?;
+            }
+        }
         match self.stepper {
             StepperSpec::Euler { dt } => positive(dt, "stepper.dt")?,
         }
@@ -390,7 +407,7 @@ impl ScenarioSettings {
         Ok(())
     }
 
-    /// The population table implied by the populations and the protocol.
+    /// The population table implied by the populations and their protocols.
     pub fn population_table(&self) -> Populations {
         let d = self.physics.width;
         let longest = self
@@ -399,25 +416,23 @@ impl ScenarioSettings {
             .filter(|p| !p.passive)
             .map(|p| p.aspect_ratio * d)
             .fold(0.0, f64::max);
-        let common = match self.protocol {
-            GrowthProtocol::EqualDivisionTime => None,
-            GrowthProtocol::EqualElongationRate { rate } => {
-                Some(rate.unwrap_or_else(|| self.physics.rate_for_division_length(longest)))
+        let rate = |p: &PopulationSpec| {
+            let l = p.aspect_ratio * d;
+            match p.protocol.unwrap_or(self.protocol) {
+                GrowthProtocol::EqualDivisionTime => self.physics.rate_for_division_length(l),
+                GrowthProtocol::EqualElongationRate { rate } => {
+                    rate.unwrap_or_else(|| self.physics.rate_for_division_length(longest))
+                }
             }
         };
         Populations {
             list: self
                 .populations
                 .iter()
-                .map(|p| {
-                    let l = p.aspect_ratio * d;
-                    PopulationInfo {
-                        name: p.name.clone(),
-                        division_length: l,
-                        mean_rate: (!p.passive).then(|| {
-                            common.unwrap_or_else(|| self.physics.rate_for_division_length(l))
-                        }),
-                    }
+                .map(|p| PopulationInfo {
+                    name: p.name.clone(),
+                    division_length: p.aspect_ratio * d,
+                    mean_rate: (!p.passive).then(|| rate(p)),
                 })
                 .collect(),
             redraw: self.redraw,
@@ -436,7 +451,12 @@ impl Scenario {
         let source = path.display().to_string();
         let text = std::fs::read_to_string(path)
             .map_err(|e| InputError(format!("{source}: cannot read the scenario file: {e}")))?;
-        Self::parse(&text, &source, registry)
+        let mut scenario = Self::parse(&text, &source, registry)?;
+        scenario.base_dir = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map_or_else(|| ".".into(), Path::to_path_buf);
+        Ok(scenario)
     }
 
     /// Parse and validate scenario `text` (named `source` in messages).
@@ -502,6 +522,7 @@ impl Scenario {
         }
         Ok(Self {
             source: source.to_string(),
+            base_dir: ".".into(),
             settings,
             plugins,
         })
@@ -514,6 +535,7 @@ impl Scenario {
             physics: &self.settings.physics,
             populations: &populations,
             seed: self.settings.seed,
+            base_dir: &self.base_dir,
         };
         for (i, entry) in self.plugins.iter_mut().enumerate() {
             entry.plugin.resolve(&ctx).map_err(|e| {

@@ -21,7 +21,7 @@ struct Lattice {
 }
 
 impl ScenarioPlugin for Lattice {
-    fn place(&self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String> {
+    fn place(&mut self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String> {
         let l = ctx.populations.get(0).division_length;
         for i in 0..self.side * self.side {
             let p = DVec2::new((i % self.side) as f64, (i / self.side) as f64) * self.spacing;
@@ -45,8 +45,8 @@ fn scenario(text: &str) -> Scenario {
 
 #[test]
 fn schedules_have_no_ambiguous_system_order() {
-    let s = scenario(include_str!("../scenarios/smoke.ron"));
-    let mut app = build_app(&s, 1).unwrap();
+    let mut s = scenario(include_str!("../scenarios/smoke.ron"));
+    let mut app = build_app(&mut s, 1).unwrap();
     let world = app.world_mut();
     world.resource_scope(|world, mut schedules: Mut<Schedules>| {
         for label in [SimStep.intern(), Observe.intern()] {
@@ -63,7 +63,7 @@ fn schedules_have_no_ambiguous_system_order() {
             p.0.x += 0.0;
         }
     }
-    let mut app = build_app(&s, 1).unwrap();
+    let mut app = build_app(&mut s, 1).unwrap();
     app.add_systems(SimStep, unordered);
     let world = app.world_mut();
     world.resource_scope(|world, mut schedules: Mut<Schedules>| {
@@ -105,7 +105,7 @@ fn expected_growth_rate(division_time: f64) -> f64 {
 fn free_colony_grows_at_the_rate_the_division_rule_implies() {
     // Soft contacts (F0 = 1) keep Euler stable at a coarse step; growth does
     // not depend on mechanics, so this changes nothing about the rate.
-    let s = scenario(
+    let mut s = scenario(
         r#"(
             populations: [(name: "A", aspect_ratio: 4)],
             physics: (division_time: 100, stiffness: 1),
@@ -115,7 +115,7 @@ fn free_colony_grows_at_the_rate_the_division_rule_implies() {
             plugins: [lattice(side: 20, spacing: 40)],
         )"#,
     );
-    let mut app = build_app(&s, 2).unwrap();
+    let mut app = build_app(&mut s, 2).unwrap();
     let world = app.world_mut();
     let t_unit = 100.0;
     let mut samples = Vec::new();
