@@ -2,9 +2,10 @@
 //! of one population inside a tangential ring of growing cells of another,
 //! of radius `r = 3 √(N d² a_inner / π)`.
 //!
-//! It is exactly a [`Droplet`] of the inner population followed by a
-//! [`Ring`] of the outer one (whose default radius is this rule); the plugin
-//! saves writing both.
+//! It is exactly a [`Droplet`] of the inner population centred on `centre`
+//! followed by a [`Ring`] of the outer one at this radius centred on the
+//! same point (a plain `ring` after a `droplet` would instead centre on the
+//! droplet's mean cell position, a fraction of `d` away).
 
 use super::droplet::Droplet;
 use super::ring::Ring;

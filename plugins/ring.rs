@@ -223,10 +223,28 @@ mod tests {
         // Disks (l = d) on a big circle: about 2πr/d of them.
         let n = ring_capacity(100.0, 1.0, 1.0);
         assert!((625..=629).contains(&n), "{n}");
-        // Rods of length 6 on r = 20: 2π·20/6 ≈ 20.9; tangential rods need a
-        // little more room than their length on a curve.
+        // Rods of length 6 on r = 20: about 2π·20/6 ≈ 20.9. The capacity is
+        // exact: neighbours just clear each other at n and overlap at n + 1
+        // (distance of sampled axis points).
         let n = ring_capacity(20.0, 6.0, 1.0);
-        assert!((19..=20).contains(&n), "{n}");
+        assert!((19..=21).contains(&n), "{n}");
+        let gap = |n: usize| {
+            let step = TAU / n as f64;
+            let axis = |phi: f64, s: f64| {
+                20.0 * DVec2::new(phi.cos(), phi.sin()) + s * DVec2::new(-phi.sin(), phi.cos())
+            };
+            let samples: Vec<f64> = (0..=400).map(|k| -2.5 + 5.0 * k as f64 / 400.0).collect();
+            samples
+                .iter()
+                .flat_map(|&s| {
+                    samples
+                        .iter()
+                        .map(move |&t| (axis(0.0, s) - axis(step, t)).length())
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        assert!(gap(n) >= 1.0 - 1e-3, "{n} rods: gap {}", gap(n));
+        assert!(gap(n + 1) < 1.0, "{} rods: gap {}", n + 1, gap(n + 1));
         // Too small a circle holds fewer than 3.
         assert!(ring_capacity(1.0, 6.0, 1.0) < 3);
     }

@@ -1,2 +1,3 @@
 mod cli;
 mod engine;
+mod plugins;
