@@ -67,6 +67,9 @@ fn scenario_text(division_time: f64, extra: &str) -> String {
             populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 10)],
             physics: (division_time: {division_time}),
             stepper: Euler(dt: 0.005),
+            // Growth 400x the paper's rate piles cells onto each other (overlaps
+            // up to d): not a numerical instability, so the guard is opened.
+            guard: (max_overlap: 2.0, max_displacement: 0.5),
             stop: (cells: None, time: 1e9),
             output: (frame_interval: 1e9, snapshot_interval: None),
             plugins: [{extra}],

@@ -111,6 +111,10 @@ impl Workers {
     }
 }
 
+/// The run's per-step stability limits, as a resource.
+#[derive(Resource, Clone, Copy, Debug, Default)]
+pub struct StepGuard(pub crate::scenario::GuardSpec);
+
 /// The contact law of the run, as a resource.
 #[derive(Resource, Clone, Copy, Debug)]
 pub struct Law(pub ContactLaw);
@@ -270,7 +274,9 @@ pub fn integrate_cells(
     mut cells: Query<(Entity, &mut Position, &mut Orientation, &mut Length)>,
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
+    guard: Option<Res<StepGuard>>,
 ) {
+    let guard = guard.map_or_else(StepGuard::default, |g| *g);
     if failure.0.is_some() {
         return;
     }
@@ -283,14 +289,36 @@ pub fn integrate_cells(
             return;
         }
     };
+    // Loud failure: the state of a step that broke a limit is not written
+    // back, so every file keeps finite, sane values.
+    let remedy = |what: String| {
+        format!(
+            "the run is unstable: {what} in step {} ({} at dt = {}). Remedy: a smaller stepper dt (forward Euler is stable below about 2 / (1.5 F0 √(d h) / (ζ l)) for overlap h and length l; the paper uses 0.005)",
+            clock.step + 1,
+            stepper.0.name(),
+            report.dt
+        )
+    };
     if let Some(i) = (0..state.len()).find(|&i| {
         !(state.pos[i].is_finite() && state.theta[i].is_finite() && state.len[i].is_finite())
     }) {
-        failure.0 = Some(format!(
-            "cell {i} left the finite range after step {} (dt = {})",
-            clock.step + 1,
-            report.dt
-        ));
+        failure.0 = Some(remedy(format!(
+            "cell {i}'s position, angle or length became non-finite"
+        )));
+        return;
+    }
+    if forces.max_overlap > guard.0.max_overlap {
+        failure.0 = Some(remedy(format!(
+            "two cells overlap by {:.3} d, more than guard.max_overlap = {} d",
+            forces.max_overlap, guard.0.max_overlap
+        )));
+        return;
+    }
+    if report.max_move > guard.0.max_displacement {
+        failure.0 = Some(remedy(format!(
+            "a cell moved {:.3} d in one step, more than guard.max_displacement = {} d",
+            report.max_move, guard.0.max_displacement
+        )));
         return;
     }
     // Write back. The query visits cells in the order they were packed, so

@@ -97,6 +97,8 @@ pub struct StepReport {
     pub evaluations: u32,
     /// Rejected trial steps (adaptive methods).
     pub rejected: u32,
+    /// Largest move of any point of a rod in this step, `|Δr| + |Δθ| l/2`, in `d`.
+    pub max_move: f64,
 }
 
 /// A time-stepping method. Implementations advance `state` in place.
@@ -125,20 +127,24 @@ impl Default for ForwardEuler {
     }
 }
 
-/// Advance `state` by `dt` along the rates given by `forces` (one Euler update).
+/// Advance `state` by `dt` along the rates given by `forces` (one Euler
+/// update); returns the largest move of a rod point, `|Δr| + |Δθ| l/2`.
 pub fn euler_update(
     state: &mut CellState,
     dynamics: &Dynamics<'_>,
     forces: &ContactForces,
     dt: f64,
-) {
+) -> f64 {
+    let mut max_move: f64 = 0.0;
     for i in 0..state.len() {
         let v = dynamics.velocity(state, forces, i);
         let w = dynamics.angular_velocity(state, forces, i);
+        max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * state.len[i]));
         state.pos[i] += dt * v;
         state.theta[i] += dt * w;
         state.len[i] += dt * state.rate[i];
     }
+    max_move
 }
 
 impl Stepper for ForwardEuler {
@@ -153,11 +159,89 @@ impl Stepper for ForwardEuler {
         _max_dt: f64,
     ) -> Result<StepReport, StepError> {
         let forces = dynamics.forces;
-        euler_update(state, dynamics, forces, self.dt);
+        let max_move = euler_update(state, dynamics, forces, self.dt);
         Ok(StepReport {
             dt: self.dt,
             evaluations: dynamics.evaluations,
             rejected: 0,
+            max_move,
+        })
+    }
+}
+
+/// Heun's method (explicit trapezoidal rule, RK2) with a fixed step:
+/// predict with Euler, evaluate the forces there, and advance with the mean
+/// of the two slopes. Lengths grow linearly, so they are exact either way.
+#[derive(Debug, Clone, Default)]
+pub struct Heun {
+    /// Step size in time units.
+    pub dt: f64,
+    predicted: CellState,
+    slope: Vec<(DVec2, f64)>,
+}
+
+impl Heun {
+    /// Heun's method with step `dt`.
+    pub fn new(dt: f64) -> Self {
+        Self {
+            dt,
+            ..Default::default()
+        }
+    }
+}
+
+impl Stepper for Heun {
+    fn name(&self) -> &'static str {
+        "heun"
+    }
+
+    fn step(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        _max_dt: f64,
+    ) -> Result<StepReport, StepError> {
+        let dt = self.dt;
+        let n = state.len();
+        self.slope.clear();
+        for i in 0..n {
+            let f = dynamics.forces;
+            self.slope.push((
+                dynamics.velocity(state, f, i),
+                dynamics.angular_velocity(state, f, i),
+            ));
+        }
+        self.predicted.clone_from(state);
+        let p = &mut self.predicted;
+        for (i, &(v, w)) in self.slope.iter().enumerate() {
+            p.pos[i] += dt * v;
+            p.theta[i] += dt * w;
+            p.len[i] += dt * p.rate[i];
+        }
+        let predicted = std::mem::take(&mut self.predicted);
+        let friction = dynamics.physics.friction;
+        let result = dynamics.forces_at(&predicted).map(|f2| {
+            let mut max_move: f64 = 0.0;
+            for i in 0..n {
+                let l = predicted.len[i];
+                let v2 = f2.force[i] / (friction * l);
+                let w2 = 12.0 * f2.torque[i] / (friction * l * l * l);
+                let (v1, w1) = self.slope[i];
+                let (v, w) = (0.5 * (v1 + v2), 0.5 * (w1 + w2));
+                max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * state.len[i]));
+                state.pos[i] += dt * v;
+                state.theta[i] += dt * w;
+                state.len[i] = predicted.len[i];
+            }
+            max_move
+        });
+        self.predicted = predicted;
+        let max_move = result?;
+        Ok(StepReport {
+            dt,
+            evaluations: dynamics.evaluations,
+            rejected: 0,
+            max_move,
         })
     }
 }
@@ -165,3 +249,85 @@ impl Stepper for ForwardEuler {
 /// The run's stepper, as a resource.
 #[derive(Resource)]
 pub struct ActiveStepper(pub Box<dyn Stepper>);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mechanics::ContactLaw;
+    use bevy_ecs::entity::Entity;
+    use rand::{RngExt, SeedableRng};
+
+    /// A compressed stack of rods (no growth) relaxing for `t_end` with `stepper`.
+    fn relax(stepper: &mut dyn Stepper, dt: f64, t_end: f64) -> CellState {
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(21);
+        let mut state = CellState::default();
+        // Parallel rods of different lengths, centred on one line, unevenly
+        // compressed: every contact stays on and torque-free, so the
+        // right-hand side is smooth. (Rods that rotate through parallel swap
+        // the end of closest approach, a jump in the contact point, and
+        // contacts that open or close make the force only C¹: both limit any
+        // method to about first order on a real colony.)
+        let mut y = 0.0;
+        for _ in 0..12 {
+            y += rng.random_range(0.8..0.9);
+            let p = DVec2::new(0.0, y);
+            state.push(
+                Entity::PLACEHOLDER,
+                p,
+                0.0,
+                rng.random_range(2.5..5.0),
+                0.0,
+                0,
+            );
+        }
+        let mut grid = NeighbourGrid::default();
+        let mut forces = ContactForces::default();
+        let steps = (t_end / dt).round() as usize;
+        for _ in 0..steps {
+            grid.rebuild(&state, 1.0).unwrap();
+            forces.compute(&grid, &law, None);
+            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+            stepper
+                .step(&mut state, &mut dynamics, f64::INFINITY)
+                .unwrap();
+        }
+        state
+    }
+
+    fn rms(a: &CellState, b: &CellState) -> f64 {
+        let n = a.len() as f64;
+        (a.pos
+            .iter()
+            .zip(&b.pos)
+            .map(|(p, q)| (*p - *q).length_squared())
+            .sum::<f64>()
+            / n)
+            .sqrt()
+    }
+
+    #[test]
+    fn euler_is_first_order_and_heun_second_order() {
+        let t_end = 0.02;
+        let reference = relax(&mut Heun::new(1e-5), 1e-5, t_end);
+        let moved = rms(
+            &reference,
+            &relax(&mut ForwardEuler { dt: t_end }, t_end, 0.0),
+        );
+        let errors = |make: &dyn Fn(f64) -> Box<dyn Stepper>| {
+            [1e-3, 5e-4, 2.5e-4].map(|dt| rms(&reference, &relax(make(dt).as_mut(), dt, t_end)))
+        };
+        let euler = errors(&|dt| Box::new(ForwardEuler { dt }));
+        let heun = errors(&|dt| Box::new(Heun::new(dt)));
+        // The cluster really moves, and errors are far below the motion.
+        assert!(moved > 1e-2, "cluster barely moved: {moved}");
+        assert!(euler[0] < 0.1 * moved && heun[0] < euler[0]);
+        // Halving dt: error ratio ≈ 2 for Euler, ≈ 4 for Heun (±20 %).
+        for k in 0..2 {
+            let (re, rh) = (euler[k] / euler[k + 1], heun[k] / heun[k + 1]);
+            assert!((1.6..2.4).contains(&re), "Euler ratio {re} ({euler:?})");
+            assert!((3.2..4.8).contains(&rh), "Heun ratio {rh} ({heun:?})");
+        }
+    }
+}

@@ -46,6 +46,13 @@ struct Cli {
     /// Stop at this time in units of the division time T (replaces the file's stop condition).
     #[arg(long, value_name = "T", allow_negative_numbers = true)]
     until_time: Option<f64>,
+    /// Time-stepping method, replacing the file's: euler (forward Euler, the
+    /// paper's method) or heun (explicit trapezoidal RK2); both fixed-step.
+    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun"])]
+    stepper: Option<String>,
+    /// Step size in time units (the paper's is 0.005), replacing the file's.
+    #[arg(long, value_name = "X")]
+    dt: Option<f64>,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
@@ -147,6 +154,8 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         seed: cli.seed,
         until_cells: cli.until_cells,
         until_time: cli.until_time,
+        stepper: cli.stepper.clone(),
+        dt: cli.dt,
     }
     .apply(&mut scenario)?;
     scenario.resolve()?;

@@ -134,6 +134,8 @@ pub struct ContactForces {
     pub force: Vec<DVec2>,
     /// Net torque `τ_i` (z component).
     pub torque: Vec<f64>,
+    /// Largest overlap of any contact, in `d` (0 without contacts).
+    pub max_overlap: f64,
     sorted: Vec<(DVec2, f64)>,
     chunks: Vec<ChunkScratch>,
 }
@@ -145,6 +147,8 @@ struct ChunkScratch {
     near: Vec<u32>,
     /// Reactions on rods beyond the chunk: (sorted index, force, torque).
     remote: Vec<(u32, DVec2, f64)>,
+    /// Largest overlap in the chunk's pairs.
+    max_overlap: f64,
 }
 
 /// Rods per task of the force kernel. Fixed, so that the work of every
@@ -168,6 +172,7 @@ fn chunk_contacts(
 ) {
     let end = base + out.len();
     scratch.remote.clear();
+    scratch.max_overlap = 0.0;
     for k in base..end {
         let a = &grid.rods[k];
         let count = grid.near_pairs(k, k + 1, &mut scratch.near);
@@ -175,6 +180,7 @@ fn chunk_contacts(
             let m = m as usize;
             let b = &grid.rods[m];
             if let Some(c) = contact(a, b, law) {
+                scratch.max_overlap = scratch.max_overlap.max(c.overlap);
                 let slot = &mut out[k - base];
                 slot.0 += c.force;
                 slot.1 += (c.point - a.c).perp_dot(c.force);
@@ -225,7 +231,9 @@ impl ContactForces {
                 }
             }
         }
+        self.max_overlap = 0.0;
         for scratch in &self.chunks[..chunks] {
+            self.max_overlap = self.max_overlap.max(scratch.max_overlap);
             for &(m, f, t) in &scratch.remote {
                 let slot = &mut self.sorted[m as usize];
                 slot.0 += f;
@@ -260,46 +268,58 @@ mod tests {
     #[test]
     fn two_side_by_side_rods_separate_by_the_exact_law() {
         // Two identical rods of length l, parallel, overlapping by h0:
-        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2.
+        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2. Every stepper at its
+        // default-sized step meets it.
         let physics = Physics::default();
         let law = ContactLaw::new(physics.width, physics.stiffness);
         let (l, h0) = (5.0, 0.1);
-        let mut state = CellState::default();
-        state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, l, 0.0, 0);
-        state.push(
-            Entity::PLACEHOLDER,
-            DVec2::new(0.0, 1.0 - h0),
-            0.0,
-            l,
-            0.0,
-            0,
-        );
         let dt = 1e-4;
-        let mut stepper = ForwardEuler { dt };
-        let mut grid = NeighbourGrid::default();
-        let mut forces = ContactForces::default();
-        let mut t = 0.0;
-        let mut worst: f64 = 0.0;
-        for _ in 0..20_000 {
-            grid.rebuild(&state, 1.0).unwrap();
-            forces.compute(&grid, &law, None);
-            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
-            stepper
-                .step(&mut state, &mut dynamics, f64::INFINITY)
-                .unwrap();
-            t += dt;
-            let h = 1.0 - (state.pos[1].y - state.pos[0].y);
-            let exact = (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);
-            worst = worst.max((h - exact).abs() / exact);
-            // Side by side: no torque, no sliding along the axis.
-            assert_eq!(state.theta, vec![0.0, 0.0]);
-            assert_eq!(state.pos[0].x, 0.0);
-            assert_eq!(state.pos[1].x, 0.0);
+        let steppers: [(Box<dyn Stepper>, f64); 2] = [
+            // Forward Euler's global error is O(dt): 1e-3 relative at dt = 1e-4.
+            (Box::new(ForwardEuler { dt }), 1e-3),
+            // Heun's is O(dt²).
+            (Box::new(crate::integrate::Heun::new(dt)), 1e-6),
+        ];
+        for (mut stepper, tolerance) in steppers {
+            let mut state = CellState::default();
+            state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, l, 0.0, 0);
+            state.push(
+                Entity::PLACEHOLDER,
+                DVec2::new(0.0, 1.0 - h0),
+                0.0,
+                l,
+                0.0,
+                0,
+            );
+            let mut grid = NeighbourGrid::default();
+            let mut forces = ContactForces::default();
+            let mut t = 0.0;
+            let mut worst: f64 = 0.0;
+            for _ in 0..20_000 {
+                grid.rebuild(&state, 1.0).unwrap();
+                forces.compute(&grid, &law, None);
+                let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+                stepper
+                    .step(&mut state, &mut dynamics, f64::INFINITY)
+                    .unwrap();
+                t += dt;
+                let h = 1.0 - (state.pos[1].y - state.pos[0].y);
+                let exact =
+                    (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);
+                worst = worst.max((h - exact).abs() / exact);
+                // Side by side: no torque, no sliding along the axis.
+                assert_eq!(state.theta, vec![0.0, 0.0]);
+                assert_eq!(state.pos[0].x, 0.0);
+                assert_eq!(state.pos[1].x, 0.0);
+            }
+            let h_end = 1.0 - (state.pos[1].y - state.pos[0].y);
+            assert!(h_end < 0.5 * h0, "rods barely separated: h = {h_end}");
+            assert!(
+                worst < tolerance,
+                "{}: relative error {worst}",
+                stepper.name()
+            );
         }
-        let h_end = 1.0 - (state.pos[1].y - state.pos[0].y);
-        assert!(h_end < 0.5 * h0, "rods barely separated: h = {h_end}");
-        // Forward Euler's global error is O(dt): 1e-3 relative at dt = 1e-4.
-        assert!(worst < 1e-3, "relative error {worst}");
     }
 
     #[test]

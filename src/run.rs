@@ -26,6 +26,10 @@ pub struct Overrides {
     pub until_cells: Option<usize>,
     /// Stop at this `t/T` (replaces the file's stop condition, together with `until_cells`).
     pub until_time: Option<f64>,
+    /// Replace the stepper (a name of [`StepperSpec::NAMES`]), keeping the file's `dt` unless `dt` is given.
+    pub stepper: Option<String>,
+    /// Replace the stepper's step size.
+    pub dt: Option<f64>,
 }
 
 impl Overrides {
@@ -39,6 +43,14 @@ impl Overrides {
             s.stop.cells = self.until_cells;
             s.stop.time = self.until_time;
         }
+        let name = self.stepper.as_deref().unwrap_or(s.stepper.name());
+        let dt = self.dt.unwrap_or(s.stepper.dt());
+        s.stepper = StepperSpec::from_name(name, dt).ok_or_else(|| {
+            let names: Vec<_> = StepperSpec::NAMES.iter().map(|n| n.0).collect();
+            InputError(format!(
+                "--stepper {name}: unknown stepper; choose one of {names:?}"
+            ))
+        })?;
         s.validate().map_err(|e| {
             InputError(format!(
                 "{} (with command-line overrides): {e}",
@@ -158,6 +170,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
     app.add_plugins(SimulationPlugin { threads });
     let stepper: Box<dyn crate::integrate::Stepper> = match s.stepper {
         StepperSpec::Euler { dt } => Box::new(ForwardEuler { dt }),
+        StepperSpec::Heun { dt } => Box::new(crate::integrate::Heun::new(dt)),
     };
     let snapshot_every = s
         .output
@@ -168,6 +181,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
         .insert_resource(RunSeed(s.seed))
         .insert_resource(Law(ContactLaw::new(s.physics.width, s.physics.stiffness)))
         .insert_resource(ActiveStepper(stepper))
+        .insert_resource(crate::engine::StepGuard(s.guard))
         .insert_resource(StopRule {
             cells: s.stop.cells,
             time: s.stop.time.map(|t| t * s.physics.division_time),

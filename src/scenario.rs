@@ -64,6 +64,66 @@ pub enum StepperSpec {
         /// Step size.
         dt: f64,
     },
+    /// Heun's method (explicit trapezoidal RK2) with a fixed step `dt`:
+    /// two force evaluations per step, second-order accurate.
+    Heun {
+        /// Step size.
+        dt: f64,
+    },
+}
+
+impl StepperSpec {
+    /// Names accepted by `--stepper`, with a line on each.
+    pub const NAMES: [(&'static str, &'static str); 2] = [
+        ("euler", "forward Euler, fixed step (the paper's method)"),
+        ("heun", "Heun / explicit trapezoidal RK2, fixed step"),
+    ];
+
+    /// The method called `name` (see [`Self::NAMES`]) with step `dt`.
+    pub fn from_name(name: &str, dt: f64) -> Option<Self> {
+        match name {
+            "euler" => Some(StepperSpec::Euler { dt }),
+            "heun" => Some(StepperSpec::Heun { dt }),
+            _ => None,
+        }
+    }
+
+    /// The step size.
+    pub fn dt(&self) -> f64 {
+        match *self {
+            StepperSpec::Euler { dt } | StepperSpec::Heun { dt } => dt,
+        }
+    }
+
+    /// The name used by `--stepper`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            StepperSpec::Euler { .. } => "euler",
+            StepperSpec::Heun { .. } => "heun",
+        }
+    }
+}
+
+/// Per-step stability checks: a step that breaks one stops the run with an
+/// error (exit code 3) instead of writing nonsense.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuardSpec {
+    /// Largest overlap between two cells, in `d` (default 0.5; a run at the
+    /// paper's step stays below 0.1 after pre-growth).
+    pub max_overlap: f64,
+    /// Largest move of any point of a rod in one step, in `d` (default 0.1;
+    /// at the paper's step cells move ~1e-6 d per step).
+    pub max_displacement: f64,
+}
+
+impl Default for GuardSpec {
+    fn default() -> Self {
+        Self {
+            max_overlap: 0.5,
+            max_displacement: 0.1,
+        }
+    }
 }
 
 impl Default for StepperSpec {
@@ -127,6 +187,8 @@ pub struct ScenarioSettings {
     pub redraw: RateRedraw,
     /// Time stepping (default forward Euler, `dt = 0.005`).
     pub stepper: StepperSpec,
+    /// Per-step stability limits.
+    pub guard: GuardSpec,
     /// Stop condition (default 25,000 cells).
     pub stop: StopSpec,
     /// Output rates.
@@ -157,6 +219,7 @@ impl Default for ScenarioSettings {
             protocol: GrowthProtocol::default(),
             redraw: RateRedraw::default(),
             stepper: StepperSpec::default(),
+            guard: GuardSpec::default(),
             stop: StopSpec::default(),
             output: OutputSpec::default(),
             plugins: Vec::new(),
@@ -373,9 +436,9 @@ impl ScenarioSettings {
                 positive(g, &format!("populations[{i}].protocol.rate"))?;
             }
         }
-        match self.stepper {
-            StepperSpec::Euler { dt } => positive(dt, "stepper.dt")?,
-        }
+        positive(self.stepper.dt(), "stepper.dt")?;
+        positive(self.guard.max_overlap, "guard.max_overlap")?;
+        positive(self.guard.max_displacement, "guard.max_displacement")?;
         let s = &self.stop;
         check(
             s.cells.is_some() || s.time.is_some(),

@@ -749,3 +749,86 @@ fn help_lists_every_option() {
     }
     assert!(text.contains("Exit codes"), "--help: {text}");
 }
+
+// ---------------------------------------------------------------- steppers
+
+#[test]
+fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
+    // smoke.ron's cells relax at ~30 per time unit: Euler is stable below
+    // dt ≈ 0.06; dt = 0.5 is far past it.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = run_smoke(&out, &["--dt", "0.5"]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(3), "stderr:\n{err}");
+    assert!(err.starts_with("colony: error:"), "{err}");
+    assert!(
+        err.contains("unstable") && err.contains("step") && err.contains("t/T"),
+        "{err}"
+    );
+    assert!(err.contains("Remedy") && err.contains("dt"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // Everything written so far is kept, with a last frame, and is finite.
+    let obs = read(&out.join("observables.csv"));
+    assert!(
+        obs.lines().count() >= 3,
+        "header, frame 0 and the last frame:\n{obs}"
+    );
+    for f in ["observables.csv", "lineage.csv", "timing.csv"] {
+        assert_all_finite(&out.join(f));
+    }
+    for name in snapshots(&out).keys() {
+        assert_all_finite(&out.join("snapshots").join(name));
+    }
+}
+
+#[test]
+fn the_lineage_tree_is_the_same_for_every_method() {
+    let dir = tempfile::tempdir().unwrap();
+    let ids = |text: &str| -> BTreeSet<(String, String, String)> {
+        text.lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[0].to_string(), f[1].to_string(), f[2].to_string())
+            })
+            .collect()
+    };
+    let births = |text: &str| -> HashMap<String, f64> {
+        text.lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[0].to_string(), f[3].parse().unwrap())
+            })
+            .collect()
+    };
+    let mut runs = Vec::new();
+    for (name, extra) in [
+        ("euler", vec!["--stepper", "euler"]),
+        ("heun", vec!["--stepper", "heun"]),
+        ("euler-half", vec!["--stepper", "euler", "--dt", "0.025"]),
+    ] {
+        let out = dir.path().join(name);
+        let mut args = extra.clone();
+        // A fixed time, so every run holds the same divisions.
+        args.extend(["--until-time", "2.5"]);
+        let o = run_smoke(&out, &args);
+        assert_success(&o, name);
+        runs.push(read(&out.join("lineage.csv")));
+    }
+    // Same step: byte-identical lineage (growth is exact, divisions land on
+    // the same steps). Another step: the same tree, birth times within a step.
+    assert_eq!(runs[0], runs[1], "euler and heun lineages differ");
+    assert_eq!(ids(&runs[0]), ids(&runs[2]), "the tree depends on dt");
+    assert!(ids(&runs[0]).len() > 20, "too few cells to tell");
+    let (a, b) = (births(&runs[0]), births(&runs[2]));
+    // dt = 0.05 with T = 100 is 5e-4 in t/T.
+    for (id, t) in &a {
+        assert!(
+            (t - b[id]).abs() <= 5e-4 + 1e-12,
+            "cell {id}: born {t} vs {}",
+            b[id]
+        );
+    }
+}

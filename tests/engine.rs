@@ -110,6 +110,9 @@ fn free_colony_grows_at_the_rate_the_division_rule_implies() {
             populations: [(name: "A", aspect_ratio: 4)],
             physics: (division_time: 100, stiffness: 1),
             stepper: Euler(dt: 0.25),
+            // Soft contacts and a coarse step let cells overlap deeply and
+            // jump: mechanics is not what this test measures.
+            guard: (max_overlap: 5.0, max_displacement: 2.0),
             stop: (cells: None, time: 5.5),
             output: (frame_interval: 5.5, snapshot_interval: None),
             plugins: [lattice(side: 20, spacing: 40)],
@@ -132,6 +135,9 @@ fn free_colony_grows_at_the_rate_the_division_rule_implies() {
     );
     while world.resource::<colony::growth::SimClock>().t < 5.5 * t_unit {
         world.run_schedule(SimStep);
+        if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+            panic!("simulation failure: {e}");
+        }
         let t = world.resource::<colony::growth::SimClock>().t;
         samples.push((t, cells.iter(world).count() as f64));
     }
