@@ -10,7 +10,7 @@
 //! columns are ignored. A relative `path` is relative to the scenario file's
 //! folder. The restarted run's clock starts again at `t = 0`.
 
-use crate::mechanics::{ContactLaw, contact};
+use crate::mechanics::{ContactLaw, for_each_contact};
 use crate::neighbours::{CellState, NeighbourGrid};
 use crate::placement::{CellSpec, spawn_cell};
 use crate::scenario::{ScenarioContext, ScenarioPlugin};
@@ -177,23 +177,12 @@ fn deepest_overlap(
     let mut grid = NeighbourGrid::default();
     grid.rebuild(&state, d).ok()?;
     let law = ContactLaw::new(d, ctx.physics.stiffness);
-    let mut near = Vec::new();
     let mut worst: Option<(usize, usize, f64)> = None;
-    for k in 0..grid.rods.len() {
-        let n = grid.near_pairs(k, k + 1, &mut near);
-        for &m in &near[..n] {
-            if let Some(c) = contact(&grid.rods[k], &grid.rods[m as usize], &law)
-                && c.overlap > limit
-                && worst.is_none_or(|w| c.overlap > w.2)
-            {
-                worst = Some((
-                    grid.source[k] as usize,
-                    grid.source[m as usize] as usize,
-                    c.overlap,
-                ));
-            }
+    for_each_contact(&grid, &law, |i, j, c| {
+        if c.overlap > limit && worst.is_none_or(|w| c.overlap > w.2) {
+            worst = Some((i.min(j), i.max(j), c.overlap));
         }
-    }
+    });
     worst
 }
 

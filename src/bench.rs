@@ -192,17 +192,8 @@ pub fn time_steps(
         .sum();
     let n = grid.rods.len().max(1) as f64;
     let law = world.resource::<crate::engine::Law>().0;
-    let contacts: usize = (0..grid.rods.len())
-        .map(|k| {
-            let c = grid.near_pairs(k, 0, &mut buf);
-            buf[..c]
-                .iter()
-                .filter(|&&m| {
-                    crate::mechanics::contact(&grid.rods[k], &grid.rods[m as usize], &law).is_some()
-                })
-                .count()
-        })
-        .sum();
+    let mut contacts = 0usize;
+    crate::mechanics::for_each_contact(grid, &law, |_, _, _| contacts += 2);
     Ok(BenchRow {
         cells: cells.len(),
         threads,

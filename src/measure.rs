@@ -1,7 +1,7 @@
 //! The core observables of a frame: counts, radius, radial order,
 //! contact-based heterozygosity and overlaps (MODEL.md section 2).
 
-use crate::mechanics::{ContactLaw, contact};
+use crate::mechanics::{ContactLaw, for_each_contact};
 use crate::neighbours::{CellState, NeighbourGrid};
 use glam::DVec2;
 
@@ -100,28 +100,18 @@ pub fn measure_core(
     let mut same = vec![0u32; n];
     let mut other = vec![0u32; n];
     let mut overlap_sum = 0.0;
-    let mut near = Vec::new();
-    for k in 0..n {
-        let a = &grid.rods[k];
-        let i = grid.source[k] as usize;
-        let count = grid.near_pairs(k, k + 1, &mut near);
-        for &q in &near[..count] {
-            let q = q as usize;
-            if let Some(c) = contact(a, &grid.rods[q], law) {
-                let j = grid.source[q] as usize;
-                m.contacts += 1;
-                overlap_sum += c.overlap;
-                m.max_overlap = m.max_overlap.max(c.overlap);
-                if state.pop[i] == state.pop[j] {
-                    same[i] += 1;
-                    same[j] += 1;
-                } else {
-                    other[i] += 1;
-                    other[j] += 1;
-                }
-            }
+    for_each_contact(grid, law, |i, j, c| {
+        m.contacts += 1;
+        overlap_sum += c.overlap;
+        m.max_overlap = m.max_overlap.max(c.overlap);
+        if state.pop[i] == state.pop[j] {
+            same[i] += 1;
+            same[j] += 1;
+        } else {
+            other[i] += 1;
+            other[j] += 1;
         }
-    }
+    });
     m.mean_overlap = if m.contacts > 0 {
         overlap_sum / m.contacts as f64
     } else {

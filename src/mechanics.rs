@@ -127,6 +127,26 @@ pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
     })
 }
 
+/// Call `f(i, j, contact)` once for every overlapping pair of cells on
+/// `grid`, with `i`, `j` their packed ([`crate::neighbours::CellState`])
+/// indices and `contact` as seen from `i`, in the grid's fixed order. For
+/// measurements and checks; the force kernel has its own parallel loop.
+pub fn for_each_contact(
+    grid: &NeighbourGrid,
+    law: &ContactLaw,
+    mut f: impl FnMut(usize, usize, Contact),
+) {
+    let mut near = Vec::new();
+    for k in 0..grid.rods.len() {
+        let count = grid.near_pairs(k, k + 1, &mut near);
+        for &m in &near[..count] {
+            if let Some(c) = contact(&grid.rods[k], &grid.rods[m as usize], law) {
+                f(grid.source[k] as usize, grid.source[m as usize] as usize, c);
+            }
+        }
+    }
+}
+
 /// Net contact force and torque on every cell, in packed ([`crate::neighbours::CellState`]) order.
 #[derive(Resource, Default, Clone, Debug)]
 pub struct ContactForces {

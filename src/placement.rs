@@ -115,34 +115,32 @@ pub fn spawn_cell(world: &mut World, spec: CellSpec) -> Result<Entity, String> {
     Ok(entity)
 }
 
-/// Every pair of cells in `world` that overlaps by more than `tolerance`
-/// (in `d`), as `(entity, entity, overlap)`, deepest first.
-pub fn overlapping_pairs(world: &mut World, tolerance: f64) -> Vec<(Entity, Entity, f64)> {
-    let physics = world.resource::<Physics>().clone();
-    let law = ContactLaw::new(physics.width, physics.stiffness);
+/// Every cell in `world`, packed (lengths and positions; rates left 0).
+pub fn pack_world(world: &mut World) -> CellState {
     let mut state = CellState::default();
     let mut q = world.query::<(Entity, &Position, &Orientation, &Length, &Population)>();
     for (e, p, o, l, pop) in q.iter(world) {
         state.push(e, p.0, o.0, l.0, 0.0, pop.0);
     }
+    state
+}
+
+/// Every pair of cells in `world` that overlaps by more than `tolerance`
+/// (in `d`), as `(entity, entity, overlap)`, deepest first.
+pub fn overlapping_pairs(world: &mut World, tolerance: f64) -> Vec<(Entity, Entity, f64)> {
+    let physics = world.resource::<Physics>().clone();
+    let law = ContactLaw::new(physics.width, physics.stiffness);
+    let state = pack_world(world);
     let mut grid = NeighbourGrid::default();
     if grid.rebuild(&state, physics.width).is_err() {
         return Vec::new();
     }
-    let mut near = Vec::new();
     let mut pairs = Vec::new();
-    for k in 0..grid.rods.len() {
-        let count = grid.near_pairs(k, k + 1, &mut near);
-        for &m in &near[..count] {
-            if let Some(c) = crate::mechanics::contact(&grid.rods[k], &grid.rods[m as usize], &law)
-                && c.overlap > tolerance
-            {
-                let a = state.entity[grid.source[k] as usize];
-                let b = state.entity[grid.source[m as usize] as usize];
-                pairs.push((a, b, c.overlap));
-            }
+    crate::mechanics::for_each_contact(&grid, &law, |i, j, c| {
+        if c.overlap > tolerance {
+            pairs.push((state.entity[i], state.entity[j], c.overlap));
         }
-    }
+    });
     pairs.sort_by(|x, y| y.2.total_cmp(&x.2));
     pairs
 }
@@ -171,11 +169,7 @@ pub fn relax_while_growing(
 ) -> Result<usize, String> {
     let physics = world.resource::<Physics>().clone();
     let law = ContactLaw::new(physics.width, physics.stiffness);
-    let mut state = CellState::default();
-    let mut q = world.query::<(Entity, &Position, &Orientation, &Length, &Population)>();
-    for (e, p, o, l, pop) in q.iter(world) {
-        state.push(e, p.0, o.0, l.0, 0.0, pop.0);
-    }
+    let mut state = pack_world(world);
     let mut grid = NeighbourGrid::default();
     let mut forces = ContactForces::default();
     let workers = world.resource::<Workers>();
