@@ -261,6 +261,31 @@ pub fn apply_contact_forces(
     times.forces += start.elapsed();
 }
 
+/// Time from `t` to the next output frame or just past the next division
+/// (growth is linear, so division times are known in advance).
+pub fn time_to_next_event(
+    state: &CellState,
+    populations: &crate::params::Populations,
+    frames: &FrameClock,
+    t: f64,
+) -> f64 {
+    let mut next = frames.time_of(frames.next) - t;
+    if next <= 0.0 {
+        next = f64::INFINITY;
+    }
+    for i in 0..state.len() {
+        if state.rate[i] > 0.0 {
+            let to_go =
+                (populations.get(state.pop[i]).division_length - state.len[i]) / state.rate[i];
+            if to_go > 0.0 {
+                // Just past it, so the length is at or beyond L when the step ends.
+                next = next.min(to_go * (1.0 + 1e-9) + 1e-12);
+            }
+        }
+    }
+    next
+}
+
 /// Advance the packed state with the run's stepper and write it back to the cells.
 #[allow(clippy::too_many_arguments)]
 pub fn integrate_cells(
@@ -275,6 +300,7 @@ pub fn integrate_cells(
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
     guard: Option<Res<StepGuard>>,
+    (populations, frames): (Res<crate::params::Populations>, Res<FrameClock>),
 ) {
     let guard = guard.map_or_else(StepGuard::default, |g| *g);
     if failure.0.is_some() {
@@ -282,7 +308,12 @@ pub fn integrate_cells(
     }
     let start = Instant::now();
     let mut dynamics = Dynamics::new(&physics, &law.0, workers.pool.as_ref(), &forces);
-    let report = match stepper.0.step(&mut state, &mut dynamics, f64::INFINITY) {
+    let max_dt = if stepper.0.lands_on_events() {
+        time_to_next_event(&state, &populations, &frames, clock.t)
+    } else {
+        f64::INFINITY
+    };
+    let report = match stepper.0.step(&mut state, &mut dynamics, max_dt) {
         Ok(r) => r,
         Err(e) => {
             failure.0 = Some(e.message);

@@ -105,6 +105,11 @@ pub struct StepReport {
 pub trait Stepper: Send + Sync + 'static {
     /// Name as used in scenario files and on the command line.
     fn name(&self) -> &'static str;
+    /// Whether the stepper wants `max_dt` to end steps on output frames and
+    /// just past the next division (adaptive methods do; fixed steps ignore it).
+    fn lands_on_events(&self) -> bool {
+        false
+    }
     /// Advance `state` by one step of at most `max_dt`.
     fn step(
         &mut self,
@@ -176,6 +181,9 @@ impl Stepper for ForwardEuler {
 pub struct Heun {
     /// Step size in time units.
     pub dt: f64,
+    /// The last step's error estimate: the largest difference between the
+    /// Heun and the Euler result at any rod point, in `d`.
+    pub last_error: f64,
     predicted: CellState,
     slope: Vec<(DVec2, f64)>,
 }
@@ -220,6 +228,7 @@ impl Stepper for Heun {
         }
         let predicted = std::mem::take(&mut self.predicted);
         let friction = dynamics.physics.friction;
+        let mut error: f64 = 0.0;
         let result = dynamics.forces_at(&predicted).map(|f2| {
             let mut max_move: f64 = 0.0;
             for i in 0..n {
@@ -228,6 +237,8 @@ impl Stepper for Heun {
                 let w2 = 12.0 * f2.torque[i] / (friction * l * l * l);
                 let (v1, w1) = self.slope[i];
                 let (v, w) = (0.5 * (v1 + v2), 0.5 * (w1 + w2));
+                error = error
+                    .max(0.5 * dt * ((v2 - v1).length() + 0.5 * (w2 - w1).abs() * state.len[i]));
                 max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * state.len[i]));
                 state.pos[i] += dt * v;
                 state.theta[i] += dt * w;
@@ -237,12 +248,112 @@ impl Stepper for Heun {
         });
         self.predicted = predicted;
         let max_move = result?;
+        self.last_error = error;
         Ok(StepReport {
             dt,
             evaluations: dynamics.evaluations,
             rejected: 0,
             max_move,
         })
+    }
+}
+
+/// Heun's method with an embedded forward-Euler error estimate and
+/// step-size control. The local error of a step is estimated as the largest
+/// difference between the Heun and Euler results over every rod point,
+/// `dt/2 · (|Δv| + |Δω| l/2)`, in `d`; a step with error above `tolerance`
+/// (or a move above `max_move`) is rejected and retried with a smaller step,
+/// and the next step is sized from the error (`0.9 √(tol/err)`, within
+/// ×0.2…×2). Explicit, so still bound by the stiff contacts' stability
+/// limit: the error estimate grows when a step approaches it, and the
+/// controller keeps the step near it.
+#[derive(Debug, Clone)]
+pub struct AdaptiveHeun {
+    /// Largest local error per step, in `d`.
+    pub tolerance: f64,
+    /// Next step to try.
+    pub dt: f64,
+    /// Smallest step before failing.
+    pub dt_min: f64,
+    /// Largest move of a rod point per step, in `d` (the guard's limit).
+    pub max_move: f64,
+    heun: Heun,
+    start: CellState,
+}
+
+impl AdaptiveHeun {
+    /// The method with `tolerance`, first step `dt`, smallest step `dt_min`
+    /// and largest move per step `max_move`.
+    pub fn new(tolerance: f64, dt: f64, dt_min: f64, max_move: f64) -> Self {
+        Self {
+            tolerance,
+            dt,
+            dt_min,
+            max_move,
+            heun: Heun::default(),
+            start: CellState::default(),
+        }
+    }
+}
+
+impl Stepper for AdaptiveHeun {
+    fn name(&self) -> &'static str {
+        "adaptive-heun"
+    }
+
+    fn lands_on_events(&self) -> bool {
+        true
+    }
+
+    fn step(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        max_dt: f64,
+    ) -> Result<StepReport, StepError> {
+        self.start.clone_from(state);
+        let mut rejected = 0;
+        loop {
+            let dt = self.dt.min(max_dt);
+            if dt < self.dt_min {
+                return Err(StepError::new(format!(
+                    "the adaptive step fell below dt_min = {} (tolerance {} d per step, {rejected} rejections in this step)",
+                    self.dt_min, self.tolerance
+                )));
+            }
+            self.heun.dt = dt;
+            let Ok(report) = self.heun.step(state, dynamics, max_dt) else {
+                // The predictor left the finite range: far too large a step.
+                rejected += 1;
+                state.clone_from(&self.start);
+                self.dt = dt * 0.2;
+                continue;
+            };
+            // Heun minus Euler: dt/2 (k2 − k1), measured at rod points.
+            let error = self.heun.last_error;
+            let factor = if error > 0.0 {
+                (0.9 * (self.tolerance / error).sqrt()).clamp(0.2, 2.0)
+            } else {
+                2.0
+            };
+            let finite = report.max_move.is_finite() && error.is_finite();
+            if finite && error <= self.tolerance && report.max_move <= self.max_move {
+                // Don't let a step shortened to land on a frame or a
+                // division shrink the next one.
+                if dt == self.dt || factor < 1.0 {
+                    self.dt = dt * factor;
+                }
+                return Ok(StepReport {
+                    dt,
+                    evaluations: dynamics.evaluations,
+                    rejected,
+                    max_move: report.max_move,
+                });
+            }
+            rejected += 1;
+            state.clone_from(&self.start);
+            self.dt = dt * if finite { factor.min(0.5) } else { 0.2 };
+        }
     }
 }
 

@@ -46,13 +46,19 @@ struct Cli {
     /// Stop at this time in units of the division time T (replaces the file's stop condition).
     #[arg(long, value_name = "T", allow_negative_numbers = true)]
     until_time: Option<f64>,
-    /// Time-stepping method, replacing the file's: euler (forward Euler, the
-    /// paper's method) or heun (explicit trapezoidal RK2); both fixed-step.
-    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun"])]
+    /// Time-stepping method, replacing the file's: euler (forward Euler,
+    /// fixed step, the paper's method), heun (explicit trapezoidal RK2, fixed
+    /// step) or adaptive-heun (Heun with an embedded Euler error estimate,
+    /// step-size control and rejection).
+    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "adaptive-heun"])]
     stepper: Option<String>,
-    /// Step size in time units (the paper's is 0.005), replacing the file's.
+    /// Step size in time units (the paper's is 0.005; the first step of an
+    /// adaptive method), replacing the file's.
     #[arg(long, value_name = "X")]
     dt: Option<f64>,
+    /// Local error tolerance of an adaptive stepper, in d per step (default 1e-6).
+    #[arg(long, value_name = "X")]
+    tolerance: Option<f64>,
     /// Print nothing but errors.
     #[arg(long, short)]
     quiet: bool,
@@ -156,6 +162,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         until_time: cli.until_time,
         stepper: cli.stepper.clone(),
         dt: cli.dt,
+        tolerance: cli.tolerance,
     }
     .apply(&mut scenario)?;
     scenario.resolve()?;

@@ -294,11 +294,17 @@ mod tests {
         let law = ContactLaw::new(physics.width, physics.stiffness);
         let (l, h0) = (5.0, 0.1);
         let dt = 1e-4;
-        let steppers: [(Box<dyn Stepper>, f64); 2] = [
+        let steppers: [(Box<dyn Stepper>, f64); 3] = [
             // Forward Euler's global error is O(dt): 1e-3 relative at dt = 1e-4.
             (Box::new(ForwardEuler { dt }), 1e-3),
             // Heun's is O(dt²).
             (Box::new(crate::integrate::Heun::new(dt)), 1e-6),
+            // The adaptive method at its default tolerance (1e-6 d per step),
+            // starting from the paper's step; it chooses its own steps.
+            (
+                Box::new(crate::integrate::AdaptiveHeun::new(1e-6, 0.005, 1e-9, 0.1)),
+                1e-3,
+            ),
         ];
         for (mut stepper, tolerance) in steppers {
             let mut state = CellState::default();
@@ -315,14 +321,11 @@ mod tests {
             let mut forces = ContactForces::default();
             let mut t = 0.0;
             let mut worst: f64 = 0.0;
-            for _ in 0..20_000 {
+            while t < 2.0 - 1e-9 {
                 grid.rebuild(&state, 1.0).unwrap();
                 forces.compute(&grid, &law, None);
                 let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
-                stepper
-                    .step(&mut state, &mut dynamics, f64::INFINITY)
-                    .unwrap();
-                t += dt;
+                t += stepper.step(&mut state, &mut dynamics, 2.0 - t).unwrap().dt;
                 let h = 1.0 - (state.pos[1].y - state.pos[0].y);
                 let exact =
                     (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);

@@ -30,6 +30,8 @@ pub struct Overrides {
     pub stepper: Option<String>,
     /// Replace the stepper's step size.
     pub dt: Option<f64>,
+    /// Replace an adaptive stepper's tolerance.
+    pub tolerance: Option<f64>,
 }
 
 impl Overrides {
@@ -43,14 +45,34 @@ impl Overrides {
             s.stop.cells = self.until_cells;
             s.stop.time = self.until_time;
         }
-        let name = self.stepper.as_deref().unwrap_or(s.stepper.name());
-        let dt = self.dt.unwrap_or(s.stepper.dt());
-        s.stepper = StepperSpec::from_name(name, dt).ok_or_else(|| {
-            let names: Vec<_> = StepperSpec::NAMES.iter().map(|n| n.0).collect();
-            InputError(format!(
-                "--stepper {name}: unknown stepper; choose one of {names:?}"
-            ))
-        })?;
+        if self.stepper.is_some() || self.dt.is_some() || self.tolerance.is_some() {
+            let name = self.stepper.as_deref().unwrap_or(s.stepper.name());
+            let dt = self.dt.unwrap_or(s.stepper.dt());
+            let tolerance = self.tolerance.or(s.stepper.tolerance());
+            let spec = StepperSpec::from_name(name, dt, tolerance).ok_or_else(|| {
+                let names: Vec<_> = StepperSpec::NAMES.iter().map(|n| n.0).collect();
+                InputError(format!(
+                    "--stepper {name}: unknown stepper; choose one of {names:?}"
+                ))
+            })?;
+            if self.tolerance.is_some() && spec.tolerance().is_none() {
+                return Err(InputError(format!(
+                    "--tolerance applies to adaptive steppers only; {name} has a fixed step (give --dt)"
+                )));
+            }
+            // Keep settings the command line does not name (e.g. dt_min).
+            s.stepper = match (s.stepper, spec) {
+                (
+                    StepperSpec::AdaptiveHeun { dt_min, .. },
+                    StepperSpec::AdaptiveHeun { tolerance, dt, .. },
+                ) => StepperSpec::AdaptiveHeun {
+                    tolerance,
+                    dt,
+                    dt_min,
+                },
+                (_, spec) => spec,
+            };
+        }
         s.validate().map_err(|e| {
             InputError(format!(
                 "{} (with command-line overrides): {e}",
@@ -171,6 +193,16 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
     let stepper: Box<dyn crate::integrate::Stepper> = match s.stepper {
         StepperSpec::Euler { dt } => Box::new(ForwardEuler { dt }),
         StepperSpec::Heun { dt } => Box::new(crate::integrate::Heun::new(dt)),
+        StepperSpec::AdaptiveHeun {
+            tolerance,
+            dt,
+            dt_min,
+        } => Box::new(crate::integrate::AdaptiveHeun::new(
+            tolerance,
+            dt,
+            dt_min,
+            s.guard.max_displacement,
+        )),
     };
     let snapshot_every = s
         .output

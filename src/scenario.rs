@@ -70,28 +70,78 @@ pub enum StepperSpec {
         /// Step size.
         dt: f64,
     },
+    /// Heun with an embedded Euler error estimate and step-size control:
+    /// each step's local error (the largest difference between the Heun and
+    /// Euler positions of any rod point, in `d`, per step) is kept below
+    /// `tolerance`; a step above it, or one that breaks the guard's move
+    /// limit, is rejected and retried smaller. Steps end exactly on output
+    /// frames and just past the next division.
+    AdaptiveHeun {
+        /// Largest local error per step, in `d` (default 1e-6: on the exact
+        /// two-rod law that is as accurate as Euler at dt = 1e-4).
+        #[serde(default = "default_tolerance")]
+        tolerance: f64,
+        /// First step size (default 0.005).
+        #[serde(default = "default_dt")]
+        dt: f64,
+        /// Smallest step before the run fails (default 1e-9).
+        #[serde(default = "default_dt_min")]
+        dt_min: f64,
+    },
+}
+
+fn default_tolerance() -> f64 {
+    1e-6
+}
+
+fn default_dt() -> f64 {
+    0.005
+}
+
+fn default_dt_min() -> f64 {
+    1e-9
 }
 
 impl StepperSpec {
     /// Names accepted by `--stepper`, with a line on each.
-    pub const NAMES: [(&'static str, &'static str); 2] = [
+    pub const NAMES: [(&'static str, &'static str); 3] = [
         ("euler", "forward Euler, fixed step (the paper's method)"),
         ("heun", "Heun / explicit trapezoidal RK2, fixed step"),
+        (
+            "adaptive-heun",
+            "Heun with an embedded Euler error estimate, adaptive step",
+        ),
     ];
 
-    /// The method called `name` (see [`Self::NAMES`]) with step `dt`.
-    pub fn from_name(name: &str, dt: f64) -> Option<Self> {
+    /// The method called `name` (see [`Self::NAMES`]) with step (or first
+    /// step) `dt` and, for an adaptive one, `tolerance` (default when `None`).
+    pub fn from_name(name: &str, dt: f64, tolerance: Option<f64>) -> Option<Self> {
         match name {
             "euler" => Some(StepperSpec::Euler { dt }),
             "heun" => Some(StepperSpec::Heun { dt }),
+            "adaptive-heun" => Some(StepperSpec::AdaptiveHeun {
+                tolerance: tolerance.unwrap_or_else(default_tolerance),
+                dt,
+                dt_min: default_dt_min(),
+            }),
             _ => None,
         }
     }
 
-    /// The step size.
+    /// The step size (the first one, for an adaptive method).
     pub fn dt(&self) -> f64 {
         match *self {
-            StepperSpec::Euler { dt } | StepperSpec::Heun { dt } => dt,
+            StepperSpec::Euler { dt }
+            | StepperSpec::Heun { dt }
+            | StepperSpec::AdaptiveHeun { dt, .. } => dt,
+        }
+    }
+
+    /// The error tolerance of an adaptive method.
+    pub fn tolerance(&self) -> Option<f64> {
+        match *self {
+            StepperSpec::AdaptiveHeun { tolerance, .. } => Some(tolerance),
+            _ => None,
         }
     }
 
@@ -100,6 +150,7 @@ impl StepperSpec {
         match self {
             StepperSpec::Euler { .. } => "euler",
             StepperSpec::Heun { .. } => "heun",
+            StepperSpec::AdaptiveHeun { .. } => "adaptive-heun",
         }
     }
 }
@@ -437,6 +488,16 @@ impl ScenarioSettings {
             }
         }
         positive(self.stepper.dt(), "stepper.dt")?;
+        if let StepperSpec::AdaptiveHeun {
+            tolerance,
+            dt,
+            dt_min,
+        } = self.stepper
+        {
+            positive(tolerance, "stepper.tolerance")?;
+            positive(dt_min, "stepper.dt_min")?;
+            check(dt_min < dt, "stepper.dt_min", "below stepper.dt", dt_min)?;
+        }
         positive(self.guard.max_overlap, "guard.max_overlap")?;
         positive(self.guard.max_displacement, "guard.max_displacement")?;
         let s = &self.stop;

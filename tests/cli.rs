@@ -780,6 +780,27 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
     for name in snapshots(&out).keys() {
         assert_all_finite(&out.join("snapshots").join(name));
     }
+    // The adaptive method, started at the same step, shrinks it and completes.
+    let out = dir.path().join("adaptive");
+    let o = run_smoke(
+        &out,
+        &[
+            "--stepper",
+            "adaptive-heun",
+            "--dt",
+            "0.5",
+            "--tolerance",
+            "1e-4",
+        ],
+    );
+    assert_success(&o, "adaptive-heun from dt = 0.5");
+    let last = read(&out.join("observables.csv"))
+        .lines()
+        .last()
+        .unwrap()
+        .to_string();
+    let n: u64 = last.split(',').nth(3).unwrap().parse().unwrap();
+    assert!(n >= SMOKE_STOP_CELLS, "adaptive run stopped early: {last}");
 }
 
 #[test]
@@ -808,6 +829,10 @@ fn the_lineage_tree_is_the_same_for_every_method() {
         ("euler", vec!["--stepper", "euler"]),
         ("heun", vec!["--stepper", "heun"]),
         ("euler-half", vec!["--stepper", "euler", "--dt", "0.025"]),
+        (
+            "adaptive",
+            vec!["--stepper", "adaptive-heun", "--tolerance", "1e-4"],
+        ),
     ] {
         let out = dir.path().join(name);
         let mut args = extra.clone();
@@ -821,6 +846,7 @@ fn the_lineage_tree_is_the_same_for_every_method() {
     // the same steps). Another step: the same tree, birth times within a step.
     assert_eq!(runs[0], runs[1], "euler and heun lineages differ");
     assert_eq!(ids(&runs[0]), ids(&runs[2]), "the tree depends on dt");
+    assert_eq!(ids(&runs[0]), ids(&runs[3]), "the adaptive tree differs");
     assert!(ids(&runs[0]).len() > 20, "too few cells to tell");
     let (a, b) = (births(&runs[0]), births(&runs[2]));
     // dt = 0.05 with T = 100 is 5e-4 in t/T.
