@@ -58,6 +58,28 @@ impl<'a> Dynamics<'a> {
         Ok(&self.scratch)
     }
 
+    /// An upper bound on the spectral radius of the mechanics' Jacobian at
+    /// `state` (Gershgorin): for each cell, `8 Σ_c k_c / (ζ l)` over its
+    /// contacts, with `k_c = 1.5 F0 √(d h_c)` the Hertz stiffness of contact
+    /// `c` (2 for the cell and its partner, ×4 for rotation, whose lever
+    /// arm is at most `l/2`: `12 (l/2)² / l² = 3`, plus translation).
+    pub fn stiffness_bound(&mut self, state: &CellState) -> Result<f64, StepError> {
+        self.grid
+            .rebuild(state, self.physics.width)
+            .map_err(|e| StepError::new(e.to_string()))?;
+        let mut k = vec![0.0; state.len()];
+        let (f0, d) = (self.physics.stiffness, self.physics.width);
+        crate::mechanics::for_each_contact(&self.grid, self.law, |a, b, c| {
+            let kc = 1.5 * f0 * (d * c.overlap).sqrt();
+            k[a] += kc;
+            k[b] += kc;
+        });
+        Ok(k.iter()
+            .zip(&state.len)
+            .map(|(k, l)| 8.0 * k / (self.physics.friction * l))
+            .fold(0.0, f64::max))
+    }
+
     /// Translational velocity `F / (ζ l)` of cell `i` under `forces`.
     #[inline]
     pub fn velocity(&self, state: &CellState, forces: &ContactForces, i: usize) -> DVec2 {
@@ -354,6 +376,162 @@ impl Stepper for AdaptiveHeun {
             state.clone_from(&self.start);
             self.dt = dt * if finite { factor.min(0.5) } else { 0.2 };
         }
+    }
+}
+
+/// Second-order Runge–Kutta–Chebyshev (Sommeijer, Shampine & Verwer 1998)
+/// with a fixed step: a stabilized explicit method whose `s` stages stretch
+/// the stable interval on the negative real axis to about `0.65 s²/dt`.
+/// Overdamped contact mechanics is a gradient flow, so its Jacobian's
+/// spectrum is real and non-positive: the case RKC is made for. Each step
+/// picks `s` from a bound on the spectral radius ([`Dynamics::stiffness_bound`]),
+/// so a step `dt` far past forward Euler's limit stays stable at a cost of
+/// `s` force evaluations instead of `dt / dt_Euler` steps.
+#[derive(Debug, Clone, Default)]
+pub struct Rkc {
+    /// Step size in time units.
+    pub dt: f64,
+    /// Stages of the last step.
+    pub last_stages: usize,
+    y0: CellState,
+    prev: CellState,
+    prev2: CellState,
+    f0: Vec<(DVec2, f64)>,
+}
+
+/// RKC's damping parameter ε (the standard 2/13).
+const RKC_DAMPING: f64 = 2.0 / 13.0;
+
+/// Chebyshev values `T_j`, `T'_j`, `T''_j` at `w0` for `j = 0..=s`.
+fn chebyshev(s: usize, w0: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let (mut t, mut t1, mut t2) = (vec![1.0, w0], vec![0.0, 1.0], vec![0.0, 0.0]);
+    for j in 2..=s {
+        t.push(2.0 * w0 * t[j - 1] - t[j - 2]);
+        t1.push(2.0 * t[j - 1] + 2.0 * w0 * t1[j - 1] - t1[j - 2]);
+        t2.push(4.0 * t1[j - 1] + 2.0 * w0 * t2[j - 1] - t2[j - 2]);
+    }
+    (t, t1, t2)
+}
+
+impl Rkc {
+    /// RKC with step `dt`.
+    pub fn new(dt: f64) -> Self {
+        Self {
+            dt,
+            ..Default::default()
+        }
+    }
+
+    /// Stages needed for spectral radius `rho` at step `dt`: the stable
+    /// interval `β(s) ≈ 0.653 s²` (for ε = 2/13) must cover `dt ρ`, with 10 %
+    /// to spare; at least 2.
+    pub fn stages_for(dt: f64, rho: f64) -> usize {
+        let s = (1.1 * dt * rho / 0.653).sqrt().ceil() as usize;
+        s.clamp(2, 10_000)
+    }
+}
+
+/// The slopes `(dr/dt, dθ/dt)` of every cell of `state` under `forces`.
+fn slopes(state: &CellState, forces: &ContactForces, friction: f64, out: &mut Vec<(DVec2, f64)>) {
+    out.clear();
+    for i in 0..state.len() {
+        let l = state.len[i];
+        out.push((
+            forces.force[i] / (friction * l),
+            12.0 * forces.torque[i] / (friction * l * l * l),
+        ));
+    }
+}
+
+impl Stepper for Rkc {
+    fn name(&self) -> &'static str {
+        "rkc"
+    }
+
+    fn step(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        _max_dt: f64,
+    ) -> Result<StepReport, StepError> {
+        let h = self.dt;
+        let friction = dynamics.physics.friction;
+        let rho = dynamics.stiffness_bound(state)?;
+        let s = Self::stages_for(h, rho);
+        self.last_stages = s;
+        let w0 = 1.0 + RKC_DAMPING / (s * s) as f64;
+        let (t, t1, t2) = chebyshev(s, w0);
+        let w1 = t1[s] / t2[s];
+        let b: Vec<f64> = (0..=s)
+            .map(|j| {
+                let j = j.max(2);
+                t2[j] / (t1[j] * t1[j])
+            })
+            .collect();
+        let a = |j: usize| 1.0 - b[j] * t[j];
+        self.y0.clone_from(state);
+        slopes(state, dynamics.forces, friction, &mut self.f0);
+        let n = state.len();
+        // Y1 = Y0 + μ̃1 h F0 (lengths follow at their own linear rate).
+        let mu1 = b[1] * w1;
+        self.prev2.clone_from(&self.y0);
+        self.prev.clone_from(&self.y0);
+        for i in 0..n {
+            self.prev.pos[i] += mu1 * h * self.f0[i].0;
+            self.prev.theta[i] += mu1 * h * self.f0[i].1;
+            self.prev.len[i] += mu1 * h * self.y0.rate[i];
+        }
+        let mut stage_slopes = Vec::with_capacity(n);
+        for j in 2..=s {
+            let mu = 2.0 * b[j] * w0 / b[j - 1];
+            let nu = -b[j] / b[j - 2];
+            let mu_t = 2.0 * b[j] * w1 / b[j - 1];
+            let gamma_t = -a(j - 1) * mu_t;
+            let forces = dynamics.forces_at(&self.prev)?;
+            slopes(&self.prev, forces, friction, &mut stage_slopes);
+            let c0 = 1.0 - mu - nu;
+            for (i, &(fv, fw)) in stage_slopes.iter().enumerate() {
+                let (gv, gw) = self.f0[i];
+                let y0 = &self.y0;
+                let next_pos = c0 * y0.pos[i]
+                    + mu * self.prev.pos[i]
+                    + nu * self.prev2.pos[i]
+                    + mu_t * h * fv
+                    + gamma_t * h * gv;
+                let next_theta = c0 * y0.theta[i]
+                    + mu * self.prev.theta[i]
+                    + nu * self.prev2.theta[i]
+                    + mu_t * h * fw
+                    + gamma_t * h * gw;
+                let next_len = c0 * y0.len[i]
+                    + mu * self.prev.len[i]
+                    + nu * self.prev2.len[i]
+                    + (mu_t + gamma_t) * h * y0.rate[i];
+                // Shift: prev2 <- prev, prev <- next.
+                self.prev2.pos[i] = self.prev.pos[i];
+                self.prev2.theta[i] = self.prev.theta[i];
+                self.prev2.len[i] = self.prev.len[i];
+                self.prev.pos[i] = next_pos;
+                self.prev.theta[i] = next_theta;
+                self.prev.len[i] = next_len;
+            }
+        }
+        let mut max_move: f64 = 0.0;
+        for i in 0..n {
+            let dr = (self.prev.pos[i] - self.y0.pos[i]).length();
+            let dth = (self.prev.theta[i] - self.y0.theta[i]).abs();
+            max_move = max_move.max(dr + 0.5 * dth * self.y0.len[i]);
+            state.pos[i] = self.prev.pos[i];
+            state.theta[i] = self.prev.theta[i];
+            // Growth is linear: exact, whatever the stages did with rounding.
+            state.len[i] = self.y0.len[i] + h * self.y0.rate[i];
+        }
+        Ok(StepReport {
+            dt: h,
+            evaluations: dynamics.evaluations,
+            rejected: 0,
+            max_move,
+        })
     }
 }
 

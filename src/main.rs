@@ -48,9 +48,10 @@ struct Cli {
     until_time: Option<f64>,
     /// Time-stepping method, replacing the file's: euler (forward Euler,
     /// fixed step, the paper's method), heun (explicit trapezoidal RK2, fixed
-    /// step) or adaptive-heun (Heun with an embedded Euler error estimate,
+    /// step), rkc (Runge-Kutta-Chebyshev, stabilized explicit, fixed step,
+    /// stable far past Euler's step) or adaptive-heun (Heun with an embedded Euler error estimate,
     /// step-size control and rejection).
-    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "adaptive-heun"])]
+    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "rkc", "adaptive-heun"])]
     stepper: Option<String>,
     /// Step size in time units (the paper's is 0.005; the first step of an
     /// adaptive method), replacing the file's.

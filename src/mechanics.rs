@@ -294,7 +294,9 @@ mod tests {
         let law = ContactLaw::new(physics.width, physics.stiffness);
         let (l, h0) = (5.0, 0.1);
         let dt = 1e-4;
-        let steppers: [(Box<dyn Stepper>, f64); 3] = [
+        let steppers: [(Box<dyn Stepper>, f64); 4] = [
+            // RKC at ten times the step (stages chosen for stability): O(dt²).
+            (Box::new(crate::integrate::Rkc::new(10.0 * dt)), 1e-4),
             // Forward Euler's global error is O(dt): 1e-3 relative at dt = 1e-4.
             (Box::new(ForwardEuler { dt }), 1e-3),
             // Heun's is O(dt²).

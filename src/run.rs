@@ -193,6 +193,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
     let stepper: Box<dyn crate::integrate::Stepper> = match s.stepper {
         StepperSpec::Euler { dt } => Box::new(ForwardEuler { dt }),
         StepperSpec::Heun { dt } => Box::new(crate::integrate::Heun::new(dt)),
+        StepperSpec::Rkc { dt } => Box::new(crate::integrate::Rkc::new(dt)),
         StepperSpec::AdaptiveHeun {
             tolerance,
             dt,

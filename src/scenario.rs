@@ -70,6 +70,13 @@ pub enum StepperSpec {
         /// Step size.
         dt: f64,
     },
+    /// Second-order Runge–Kutta–Chebyshev, fixed step `dt`: stabilized
+    /// explicit, with as many stages per step as the contacts' stiffness
+    /// needs for stability (`s ≈ √(dt ρ / 0.65)`).
+    Rkc {
+        /// Step size.
+        dt: f64,
+    },
     /// Heun with an embedded Euler error estimate and step-size control:
     /// each step's local error (the largest difference between the Heun and
     /// Euler positions of any rod point, in `d`, per step) is kept below
@@ -104,9 +111,13 @@ fn default_dt_min() -> f64 {
 
 impl StepperSpec {
     /// Names accepted by `--stepper`, with a line on each.
-    pub const NAMES: [(&'static str, &'static str); 3] = [
+    pub const NAMES: [(&'static str, &'static str); 4] = [
         ("euler", "forward Euler, fixed step (the paper's method)"),
         ("heun", "Heun / explicit trapezoidal RK2, fixed step"),
+        (
+            "rkc",
+            "Runge-Kutta-Chebyshev (RKC2), stabilized explicit, fixed step",
+        ),
         (
             "adaptive-heun",
             "Heun with an embedded Euler error estimate, adaptive step",
@@ -119,6 +130,7 @@ impl StepperSpec {
         match name {
             "euler" => Some(StepperSpec::Euler { dt }),
             "heun" => Some(StepperSpec::Heun { dt }),
+            "rkc" => Some(StepperSpec::Rkc { dt }),
             "adaptive-heun" => Some(StepperSpec::AdaptiveHeun {
                 tolerance: tolerance.unwrap_or_else(default_tolerance),
                 dt,
@@ -133,6 +145,7 @@ impl StepperSpec {
         match *self {
             StepperSpec::Euler { dt }
             | StepperSpec::Heun { dt }
+            | StepperSpec::Rkc { dt }
             | StepperSpec::AdaptiveHeun { dt, .. } => dt,
         }
     }
@@ -150,6 +163,7 @@ impl StepperSpec {
         match self {
             StepperSpec::Euler { .. } => "euler",
             StepperSpec::Heun { .. } => "heun",
+            StepperSpec::Rkc { .. } => "rkc",
             StepperSpec::AdaptiveHeun { .. } => "adaptive-heun",
         }
     }

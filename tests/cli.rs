@@ -780,6 +780,17 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
     for name in snapshots(&out).keys() {
         assert_all_finite(&out.join("snapshots").join(name));
     }
+    // RKC at the same step stays stable (more stages, not smaller steps).
+    let out = dir.path().join("rkc");
+    let o = run_smoke(&out, &["--stepper", "rkc", "--dt", "0.5"]);
+    assert_success(&o, "rkc at dt = 0.5");
+    let last = read(&out.join("observables.csv"))
+        .lines()
+        .last()
+        .unwrap()
+        .to_string();
+    let n: u64 = last.split(',').nth(3).unwrap().parse().unwrap();
+    assert!(n >= SMOKE_STOP_CELLS, "rkc run stopped early: {last}");
     // The adaptive method, started at the same step, shrinks it and completes.
     let out = dir.path().join("adaptive");
     let o = run_smoke(
@@ -833,6 +844,7 @@ fn the_lineage_tree_is_the_same_for_every_method() {
             "adaptive",
             vec!["--stepper", "adaptive-heun", "--tolerance", "1e-4"],
         ),
+        ("rkc", vec!["--stepper", "rkc"]),
     ] {
         let out = dir.path().join(name);
         let mut args = extra.clone();
@@ -847,6 +859,10 @@ fn the_lineage_tree_is_the_same_for_every_method() {
     assert_eq!(runs[0], runs[1], "euler and heun lineages differ");
     assert_eq!(ids(&runs[0]), ids(&runs[2]), "the tree depends on dt");
     assert_eq!(ids(&runs[0]), ids(&runs[3]), "the adaptive tree differs");
+    assert_eq!(
+        runs[0], runs[4],
+        "euler and rkc lineages differ at the same step"
+    );
     assert!(ids(&runs[0]).len() > 20, "too few cells to tell");
     let (a, b) = (births(&runs[0]), births(&runs[2]));
     // dt = 0.05 with T = 100 is 5e-4 in t/T.
