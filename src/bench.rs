@@ -2,9 +2,10 @@
 //! sizes and thread counts, with the time split by stage.
 //!
 //! A colony of the paper's kind (aspect ratios 2 and 10, well-mixed droplet)
-//! is grown once with a 400× shorter division time (so it takes seconds, not
-//! days); its cells are saved at each requested size, and each size is then
-//! stepped from that saved state with the real parameters.
+//! is grown once with a 40× shorter division time and the RKC stepper (so
+//! it takes minutes, not days); its cells are saved at each requested size,
+//! and each size is then stepped from that saved state with the real
+//! parameters and forward Euler at the paper's step.
 
 use crate::components::{Length, Orientation, Population, Position};
 use crate::engine::{CellCount, SimStep, StageTimes};
@@ -59,17 +60,21 @@ pub struct BenchRow {
     pub contacts_per_cell: f64,
     /// Mean and largest overlap at the end of the timed steps, in `d`.
     pub overlap: (f64, f64),
+    /// Mean number of neighbour-list partners per cell (pairs closer than `d + skin`, both sides).
+    pub listed_per_cell: f64,
+    /// Neighbour-list rebuilds during the timed steps.
+    pub rebuilds: u64,
 }
 
-fn scenario_text(division_time: f64, extra: &str) -> String {
+fn scenario_text(division_time: f64, stepper: &str, extra: &str) -> String {
     format!(
         r#"(
             populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 10)],
             physics: (division_time: {division_time}),
-            stepper: Euler(dt: 0.005),
-            // Growth 400x the paper's rate piles cells onto each other (overlaps
-            // up to d): not a numerical instability, so the guard is opened.
-            guard: (max_overlap: 2.0, max_displacement: 0.5),
+            stepper: {stepper},
+            // Fast growth piles cells onto each other (overlaps up to d, fast
+            // separating moves): not a numerical instability, so the guard is opened.
+            guard: (max_overlap: 2.0, max_displacement: 5.0),
             stop: (cells: None, time: 1e9),
             output: (frame_interval: 1e9, snapshot_interval: None),
             plugins: [{extra}],
@@ -90,8 +95,14 @@ fn load(text: &str) -> Result<Scenario, RunError> {
 }
 
 /// Division time of the fast-growing colony the benchmark grows (the real
-/// one is 1e4): growth per step is still only 2e-4 of a division length.
-const FAST_DIVISION_TIME: f64 = 25.0;
+/// one is 1e4). Faster growth compresses the colony far beyond the paper's
+/// (at 400× the overlaps reach d); at 40× a 1,000-cell colony has the
+/// paper's contact density, larger ones are still over-compressed.
+const FAST_DIVISION_TIME: f64 = 250.0;
+
+/// The stepper that grows the benchmark colony: RKC, stable at ten times
+/// Euler's step.
+const GROWTH_STEPPER: &str = "Rkc(dt: 0.05)";
 
 /// Grow a droplet colony (fast growth) and save its cells at each size in `sizes` (ascending).
 pub fn grow_colonies(
@@ -99,7 +110,11 @@ pub fn grow_colonies(
     threads: usize,
     log: impl Fn(&str),
 ) -> Result<Vec<Vec<SavedCell>>, RunError> {
-    let mut s = load(&scenario_text(FAST_DIVISION_TIME, "droplet()"))?;
+    let mut s = load(&scenario_text(
+        FAST_DIVISION_TIME,
+        GROWTH_STEPPER,
+        "droplet()",
+    ))?;
     let mut app = build_app(&mut s, threads)?;
     let world = app.world_mut();
     let mut saved = Vec::new();
@@ -136,6 +151,7 @@ pub fn time_steps(
 ) -> Result<BenchRow, RunError> {
     let text = scenario_text(
         1e4,
+        "Euler(dt: 0.005)",
         &format!(
             "saved_cells(cells: {})",
             crate::scenario::to_ron(&cells.to_vec())
@@ -149,6 +165,9 @@ pub fn time_steps(
         world.run_schedule(SimStep);
     }
     *world.resource_mut::<StageTimes>() = StageTimes::default();
+    let rebuilds_before = world
+        .resource::<crate::neighbour_list::NeighbourList>()
+        .rebuilds;
     let start = Instant::now();
     let mut steps = 0;
     let mut cell_steps = 0u64;
@@ -185,7 +204,17 @@ pub fn time_steps(
             .unwrap_or(f64::NAN)
     };
     let overlap = (column("mean_overlap"), column("max_overlap"));
-    let grid = world.resource::<crate::neighbours::NeighbourGrid>();
+    let mut grid = crate::neighbours::NeighbourGrid::default();
+    grid.rebuild(world.resource::<crate::neighbours::CellState>(), 1.0)
+        .map_err(|e| RunError::Simulation(e.to_string()))?;
+    let grid = &grid;
+    let listed = world
+        .resource::<crate::neighbour_list::NeighbourList>()
+        .pairs();
+    let rebuilds = world
+        .resource::<crate::neighbour_list::NeighbourList>()
+        .rebuilds
+        - rebuilds_before;
     let mut buf = Vec::new();
     let near: usize = (0..grid.rods.len())
         .map(|k| grid.near_pairs(k, 0, &mut buf))
@@ -211,18 +240,20 @@ pub fn time_steps(
         near_per_cell: near as f64 / n,
         contacts_per_cell: contacts as f64 / n,
         overlap,
+        listed_per_cell: 2.0 * listed as f64 / n,
+        rebuilds,
     })
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,contacts_per_cell,mean_overlap,max_overlap";
+pub const BENCH_HEADER: &str = "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.4},{:.4}",
+            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{}",
             self.cells,
             self.threads,
             self.steps,
@@ -235,9 +266,11 @@ impl BenchRow {
             s[4],
             self.frame_s,
             self.near_per_cell,
+            self.listed_per_cell,
             self.contacts_per_cell,
             self.overlap.0,
-            self.overlap.1
+            self.overlap.1,
+            self.rebuilds
         )
     }
 }

@@ -14,6 +14,7 @@ use crate::components::{GrowthRate, Length, Orientation, Population, Position};
 use crate::growth::{SimClock, SimFailure, divide_cells};
 use crate::integrate::{ActiveStepper, Dynamics};
 use crate::mechanics::{ContactForces, ContactLaw};
+use crate::neighbour_list::NeighbourList;
 use crate::neighbours::{CellState, NeighbourGrid};
 use crate::params::Physics;
 use bevy_app::{App, Plugin};
@@ -37,7 +38,8 @@ pub struct Observe;
 /// The stages of a step, in order.
 #[derive(SystemSet, Debug, Clone, PartialEq, Eq, Hash)]
 pub enum SimulationSystems {
-    /// Pack the cells and rebuild the neighbour grid.
+    /// Pack the cells and refresh the neighbour list (rebuilt from a fresh
+    /// grid when cells divided or moved more than half its skin).
     RebuildNeighbours,
     /// Evaluate the contact forces and torques.
     ContactForces,
@@ -229,11 +231,13 @@ pub fn pack_cells(cells: &PackQuery, state: &mut CellState) {
     }
 }
 
-/// Pack the cells and rebuild the neighbour grid.
+/// Pack the cells and bring the neighbour list up to date: it is rebuilt
+/// from a fresh grid when cells divided or some rod point moved more than
+/// half its skin since the last rebuild.
 pub fn rebuild_neighbour_grid(
     cells: PackQuery,
     mut state: ResMut<CellState>,
-    mut grid: ResMut<NeighbourGrid>,
+    mut list: ResMut<NeighbourList>,
     physics: Res<Physics>,
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
@@ -242,22 +246,22 @@ pub fn rebuild_neighbour_grid(
     let start = Instant::now();
     pack_cells(&cells, &mut state);
     count.0 = state.len();
-    if let Err(e) = grid.rebuild(&state, physics.width) {
+    if let Err(e) = list.update(&state, physics.width) {
         failure.0.get_or_insert(e.to_string());
     }
     times.grid += start.elapsed();
 }
 
-/// Evaluate the contact forces on the current grid.
+/// Evaluate the contact forces of the listed pairs.
 pub fn apply_contact_forces(
-    grid: Res<NeighbourGrid>,
+    list: Res<NeighbourList>,
     law: Res<Law>,
     workers: Res<Workers>,
     mut forces: ResMut<ContactForces>,
     mut times: ResMut<StageTimes>,
 ) {
     let start = Instant::now();
-    forces.compute(&grid, &law.0, workers.pool.as_ref());
+    list.evaluate(&law.0, workers.pool.as_ref(), &mut forces);
     times.forces += start.elapsed();
 }
 
@@ -295,6 +299,7 @@ pub fn integrate_cells(
     law: Res<Law>,
     workers: Res<Workers>,
     mut stepper: ResMut<ActiveStepper>,
+    mut list: ResMut<NeighbourList>,
     mut clock: ResMut<SimClock>,
     mut cells: Query<(Entity, &mut Position, &mut Orientation, &mut Length)>,
     mut times: ResMut<StageTimes>,
@@ -307,7 +312,8 @@ pub fn integrate_cells(
         return;
     }
     let start = Instant::now();
-    let mut dynamics = Dynamics::new(&physics, &law.0, workers.pool.as_ref(), &forces);
+    let mut dynamics =
+        Dynamics::new(&physics, &law.0, workers.pool.as_ref(), &forces).with_list(&mut list);
     let max_dt = if stepper.0.lands_on_events() {
         time_to_next_event(&state, &populations, &frames, clock.t)
     } else {
@@ -487,7 +493,7 @@ impl Plugin for SimulationPlugin {
             .add_schedule(observe)
             .insert_resource(Workers::new(self.threads))
             .init_resource::<CellState>()
-            .init_resource::<NeighbourGrid>()
+            .init_resource::<NeighbourList>()
             .init_resource::<ContactForces>()
             .init_resource::<SimClock>()
             .init_resource::<SimFailure>()

@@ -7,7 +7,8 @@
 //! more through [`Dynamics::forces_at`] (multi-stage methods).
 
 use crate::mechanics::{ContactForces, ContactLaw};
-use crate::neighbours::{CellState, NeighbourGrid};
+use crate::neighbour_list::NeighbourList;
+use crate::neighbours::CellState;
 use crate::params::Physics;
 use bevy_ecs::prelude::*;
 use bevy_tasks::TaskPool;
@@ -25,7 +26,8 @@ pub struct Dynamics<'a> {
     pub forces: &'a ContactForces,
     /// Force evaluations made so far in this step (the one at the start counts as 1).
     pub evaluations: u32,
-    grid: NeighbourGrid,
+    own_list: NeighbourList,
+    shared_list: Option<&'a mut NeighbourList>,
     scratch: ContactForces,
 }
 
@@ -43,17 +45,34 @@ impl<'a> Dynamics<'a> {
             pool,
             forces,
             evaluations: 1,
-            grid: NeighbourGrid::default(),
+            own_list: NeighbourList::default(),
+            shared_list: None,
             scratch: ContactForces::default(),
         }
     }
 
-    /// Contact forces at an intermediate `state` (rebuilds a grid for it).
+    /// Use `list` (the run's neighbour list) for evaluations within the
+    /// step: intermediate states stay close to the step's start, so the list
+    /// is rarely rebuilt.
+    pub fn with_list(mut self, list: &'a mut NeighbourList) -> Self {
+        self.shared_list = Some(list);
+        self
+    }
+
+    fn list(&mut self) -> &mut NeighbourList {
+        match &mut self.shared_list {
+            Some(list) => list,
+            None => &mut self.own_list,
+        }
+    }
+
+    /// Contact forces at an intermediate `state`.
     pub fn forces_at(&mut self, state: &CellState) -> Result<&ContactForces, StepError> {
-        self.grid
-            .rebuild(state, self.physics.width)
-            .map_err(|e| StepError::new(e.to_string()))?;
-        self.scratch.compute(&self.grid, self.law, self.pool);
+        let (law, pool) = (self.law, self.pool);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let result = self.list().forces(state, law, pool, &mut scratch);
+        self.scratch = scratch;
+        result.map_err(|e| StepError::new(e.to_string()))?;
         self.evaluations += 1;
         Ok(&self.scratch)
     }
@@ -64,16 +83,16 @@ impl<'a> Dynamics<'a> {
     /// `c` (2 for the cell and its partner, ×4 for rotation, whose lever
     /// arm is at most `l/2`: `12 (l/2)² / l² = 3`, plus translation).
     pub fn stiffness_bound(&mut self, state: &CellState) -> Result<f64, StepError> {
-        self.grid
-            .rebuild(state, self.physics.width)
-            .map_err(|e| StepError::new(e.to_string()))?;
         let mut k = vec![0.0; state.len()];
         let (f0, d) = (self.physics.stiffness, self.physics.width);
-        crate::mechanics::for_each_contact(&self.grid, self.law, |a, b, c| {
-            let kc = 1.5 * f0 * (d * c.overlap).sqrt();
-            k[a] += kc;
-            k[b] += kc;
-        });
+        let law = self.law;
+        self.list()
+            .for_each_contact(state, law, |a, b, c| {
+                let kc = 1.5 * f0 * (d * c.overlap).sqrt();
+                k[a] += kc;
+                k[b] += kc;
+            })
+            .map_err(|e| StepError::new(e.to_string()))?;
         Ok(k.iter()
             .zip(&state.len)
             .map(|(k, l)| 8.0 * k / (self.physics.friction * l))
@@ -571,7 +590,7 @@ mod tests {
                 0,
             );
         }
-        let mut grid = NeighbourGrid::default();
+        let mut grid = crate::neighbours::NeighbourGrid::default();
         let mut forces = ContactForces::default();
         let steps = (t_end / dt).round() as usize;
         for _ in 0..steps {

@@ -9,6 +9,7 @@ pub mod growth;
 pub mod integrate;
 pub mod measure;
 pub mod mechanics;
+pub mod neighbour_list;
 pub mod neighbours;
 pub mod output;
 pub mod params;

@@ -179,28 +179,59 @@ pub const KERNEL_CHUNK: usize = 256;
 /// Smallest number of rods the force kernel spreads across threads.
 pub const PARALLEL_MIN_CELLS: usize = 2 * KERNEL_CHUNK;
 
+/// Where the force kernel finds each rod's partners: a scan of the grid,
+/// or a neighbour list (see [`crate::neighbour_list::NeighbourList`]).
+#[derive(Clone, Copy)]
+pub enum Partners<'a> {
+    /// Scan the grid's block around each rod.
+    Grid(&'a NeighbourGrid),
+    /// Rod `k`'s partners are `partners[start[k]..start[k + 1]]` (sorted
+    /// indices above `k`).
+    List {
+        /// CSR offsets, one per rod plus one.
+        start: &'a [u32],
+        /// Partner indices.
+        partners: &'a [u32],
+    },
+}
+
 /// Contacts of the rods of one chunk (sorted indices `base..base + out.len()`)
-/// with every rod after them in sorted order: each pair is evaluated once.
-/// Actions and reactions on rods inside the chunk go into `out`; reactions on
-/// rods after the chunk go into `scratch.remote`, in evaluation order.
+/// with every partner after them in sorted order: each pair is evaluated
+/// once. Actions and reactions on rods inside the chunk go into `out`;
+/// reactions on rods after the chunk go into `scratch.remote`, in evaluation
+/// order.
 fn chunk_contacts(
-    grid: &NeighbourGrid,
+    rods: &[Rod],
+    partners: Partners<'_>,
     law: &ContactLaw,
     base: usize,
     out: &mut [(DVec2, f64)],
     scratch: &mut ChunkScratch,
 ) {
     let end = base + out.len();
-    scratch.remote.clear();
-    scratch.max_overlap = 0.0;
+    let ChunkScratch {
+        near,
+        remote,
+        max_overlap,
+    } = scratch;
+    remote.clear();
+    *max_overlap = 0.0;
     for k in base..end {
-        let a = &grid.rods[k];
-        let count = grid.near_pairs(k, k + 1, &mut scratch.near);
-        for &m in &scratch.near[..count] {
+        let a = &rods[k];
+        let list: &[u32] = match partners {
+            Partners::Grid(grid) => {
+                let count = grid.near_pairs(k, k + 1, near);
+                &near[..count]
+            }
+            Partners::List { start, partners } => {
+                &partners[start[k] as usize..start[k + 1] as usize]
+            }
+        };
+        for &m in list {
             let m = m as usize;
-            let b = &grid.rods[m];
+            let b = &rods[m];
             if let Some(c) = contact(a, b, law) {
-                scratch.max_overlap = scratch.max_overlap.max(c.overlap);
+                *max_overlap = max_overlap.max(c.overlap);
                 let slot = &mut out[k - base];
                 slot.0 += c.force;
                 slot.1 += (c.point - a.c).perp_dot(c.force);
@@ -210,7 +241,7 @@ fn chunk_contacts(
                     slot.0 += reaction.1;
                     slot.1 += reaction.2;
                 } else {
-                    scratch.remote.push((m as u32, reaction.1, reaction.2));
+                    remote.push((m as u32, reaction.1, reaction.2));
                 }
             }
         }
@@ -223,7 +254,20 @@ impl ContactForces {
     /// number of threads: chunks are fixed, and reactions across chunks are
     /// added afterwards in chunk order.
     pub fn compute(&mut self, grid: &NeighbourGrid, law: &ContactLaw, pool: Option<&TaskPool>) {
-        let n = grid.rods.len();
+        self.compute_with(&grid.rods, &grid.source, Partners::Grid(grid), law, pool);
+    }
+
+    /// Evaluate the contacts of `rods` (in sorted order; `source` maps each
+    /// to its packed index) with the partners given by `partners`.
+    pub fn compute_with(
+        &mut self,
+        rods: &[Rod],
+        source: &[u32],
+        partners: Partners<'_>,
+        law: &ContactLaw,
+        pool: Option<&TaskPool>,
+    ) {
+        let n = rods.len();
         self.sorted.clear();
         self.sorted.resize(n, (DVec2::ZERO, 0.0));
         let chunks = n.div_ceil(KERNEL_CHUNK);
@@ -240,14 +284,14 @@ impl ContactForces {
                 pool.scope(|s| {
                     for (c, (out, scratch)) in work {
                         s.spawn(async move {
-                            chunk_contacts(grid, law, c * KERNEL_CHUNK, out, scratch);
+                            chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
                         });
                     }
                 });
             }
             _ => {
                 for (c, (out, scratch)) in work {
-                    chunk_contacts(grid, law, c * KERNEL_CHUNK, out, scratch);
+                    chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
                 }
             }
         }
@@ -265,7 +309,7 @@ impl ContactForces {
         self.torque.clear();
         self.torque.resize(n, 0.0);
         for (k, &(f, t)) in self.sorted.iter().enumerate() {
-            let i = grid.source[k] as usize;
+            let i = source[k] as usize;
             self.force[i] = f;
             self.torque[i] = t;
         }

@@ -158,6 +158,17 @@ pub const GRID_SKIN: f64 = 0.1;
 impl NeighbourGrid {
     /// Rebuild from packed state: O(N) counting sort by grid cell.
     pub fn rebuild(&mut self, state: &CellState, width: f64) -> Result<(), GridError> {
+        self.rebuild_with_margin(state, width, 0.0)
+    }
+
+    /// Rebuild so that [`Self::near_pairs`] finds every pair whose centres
+    /// are closer than `h_i + h_j + d + margin`.
+    pub fn rebuild_with_margin(
+        &mut self,
+        state: &CellState,
+        width: f64,
+        margin: f64,
+    ) -> Result<(), GridError> {
         let n = state.len();
         self.rods.clear();
         self.cx.clear();
@@ -189,7 +200,7 @@ impl NeighbourGrid {
         // covers its own reach, so short rods scan far fewer candidates.
         let size = (0.25 * lmax).max(width);
         let hmax = 0.5 * (lmax - width).max(0.0);
-        self.hmax = hmax + 0.5 * GRID_SKIN * width;
+        self.hmax = hmax + 0.5 * GRID_SKIN * width + margin;
         let span = hi - lo;
         let nx = (span.x / size).floor() as usize + 1;
         let ny = (span.y / size).floor() as usize + 1;
@@ -230,7 +241,7 @@ impl NeighbourGrid {
             let rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
             self.cx[k] = rod.c.x;
             self.cy[k] = rod.c.y;
-            self.radius[k] = rod.h + 0.5 * width;
+            self.radius[k] = rod.h + 0.5 * (width + margin);
             self.rods[k] = rod;
             self.source[k] = i as u32;
         }
