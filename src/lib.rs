@@ -14,6 +14,7 @@ pub mod neighbours;
 pub mod output;
 pub mod params;
 pub mod placement;
+pub mod progress;
 pub mod run;
 pub mod scenario;
 

@@ -7,7 +7,6 @@ use colony::scenario::Scenario;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::Ordering;
-use std::time::Duration;
 
 /// Grow colonies of rod-shaped bacteria from a scenario file and write CSV observables.
 ///
@@ -189,7 +188,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         out,
         force: cli.force,
         threads,
-        progress: (!cli.quiet).then_some(Duration::from_secs(5)),
+        progress: colony::progress::ProgressMode::detect(cli.quiet),
         interrupt,
     };
     let summary = run(&mut scenario, &opts)?;

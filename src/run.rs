@@ -146,8 +146,8 @@ pub struct RunOptions {
     pub force: bool,
     /// Force-kernel threads.
     pub threads: usize,
-    /// Print progress lines to stderr every this often (`None`: silent).
-    pub progress: Option<Duration>,
+    /// How progress is shown on stderr.
+    pub progress: crate::progress::ProgressMode,
     /// Set to stop the run early (e.g. on Ctrl-C); the last frame is written.
     pub interrupt: InterruptFlag,
 }
@@ -361,10 +361,10 @@ pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, Run
     write_timing_row(world);
 
     let start = Instant::now();
-    let mut last_report = Instant::now();
     let mut cell_steps: u64 = 0;
-    let target = scenario.settings.stop;
     let t_unit = scenario.settings.physics.division_time;
+    let n0 = world.resource::<crate::engine::CellCount>().0;
+    let mut progress = crate::progress::Progress::new(opts.progress, scenario.settings.stop, n0);
     loop {
         let world = app.world_mut();
         let n = world.resource::<crate::engine::CellCount>().0;
@@ -377,6 +377,7 @@ pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, Run
             return Err(RunError::Io(e));
         }
         if let Some(e) = world.resource::<SimFailure>().0.clone() {
+            progress.finish();
             let clock = *world.resource::<SimClock>();
             return Err(RunError::Simulation(format!(
                 "the simulation stopped at step {} (t/T = {:.6}): {e}; output up to this step is in {}",
@@ -386,28 +387,14 @@ pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, Run
             )));
         }
         let status = *world.resource::<RunStatus>();
-        if let Some(every) = opts.progress
-            && (last_report.elapsed() >= every || status != RunStatus::Running)
-        {
-            last_report = Instant::now();
-            let clock = *world.resource::<SimClock>();
-            let n = world.resource::<crate::engine::CellCount>().0;
-            let goal = match (target.cells, target.time) {
-                (Some(c), Some(t)) => format!("N = {n}/{c}, t/T = {:.3}/{t}", clock.t / t_unit),
-                (Some(c), None) => format!("N = {n}/{c}, t/T = {:.3}", clock.t / t_unit),
-                (None, Some(t)) => format!("N = {n}, t/T = {:.3}/{t}", clock.t / t_unit),
-                (None, None) => format!("N = {n}"),
-            };
-            let secs = start.elapsed().as_secs_f64();
-            eprintln!(
-                "colony: {goal}, step {}, {:.3e} cell-steps/s, {:.0} s",
-                clock.step,
-                cell_steps as f64 / secs.max(1e-9),
-                secs
-            );
-        }
+        let clock = *world.resource::<SimClock>();
+        progress.update(
+            clock.t / t_unit,
+            world.resource::<crate::engine::CellCount>().0,
+            clock.step,
+        );
         if status != RunStatus::Running {
-            let clock = *world.resource::<SimClock>();
+            progress.finish();
             return Ok(RunSummary {
                 out: opts.out.clone(),
                 steps: clock.step,

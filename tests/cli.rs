@@ -874,3 +874,45 @@ fn the_lineage_tree_is_the_same_for_every_method() {
         );
     }
 }
+
+// ---------------------------------------------------------------- progress
+
+#[test]
+fn progress_to_a_pipe_is_plain_lines_without_escape_codes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = command([
+        "--scenario",
+        "scenarios/smoke.ron",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .env("COLONY_PROGRESS_SECONDS", "0")
+    .output()
+    .unwrap();
+    assert_success(&o, "smoke with progress");
+    let err = stderr(&o);
+    assert!(
+        !err.contains('\x1b'),
+        "escape codes in piped progress:\n{err:?}"
+    );
+    assert!(
+        err.contains("colony: t/T = ") && err.contains("steps/s"),
+        "{err}"
+    );
+    assert!(
+        err.contains("T per wall minute") && err.contains("left"),
+        "{err}"
+    );
+    assert!(
+        err.lines()
+            .last()
+            .unwrap()
+            .starts_with("colony: done at t/T = "),
+        "{err}"
+    );
+    // --quiet prints nothing at all.
+    let o = run_smoke(&dir.path().join("quiet"), &[]);
+    assert_success(&o, "quiet smoke");
+    assert!(o.stderr.is_empty(), "{}", stderr(&o));
+}
