@@ -124,7 +124,7 @@ pub struct Law(pub ContactLaw);
 /// Wall time spent in each stage since the last frame.
 #[derive(Resource, Default, Clone, Debug)]
 pub struct StageTimes {
-    /// Packing and grid rebuild.
+    /// Packing and the neighbour list (its check, and its rebuild when due).
     pub grid: Duration,
     /// Force kernel.
     pub forces: Duration,
