@@ -176,8 +176,24 @@ struct ChunkScratch {
 /// number of threads.
 pub const KERNEL_CHUNK: usize = 256;
 
-/// Smallest number of rods the force kernel spreads across threads.
-pub const PARALLEL_MIN_CELLS: usize = 2 * KERNEL_CHUNK;
+/// Smallest number of rods the force kernel spreads across threads. With
+/// the neighbour list a 1,000-cell step is ~0.1 ms and a second thread made
+/// it slower (8.2e6 against 9.7e6 cell-steps/s, BENCHMARKS.md); below this
+/// size the kernel stays on the calling thread.
+pub const PARALLEL_MIN_CELLS: usize = 16 * KERNEL_CHUNK;
+
+/// The size from which the kernel uses threads: `COLONY_PARALLEL_MIN_CELLS`
+/// if set (tests use it to run the parallel path on small colonies), else
+/// [`PARALLEL_MIN_CELLS`]. Results never depend on it.
+pub fn parallel_min_cells() -> usize {
+    static MIN: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *MIN.get_or_init(|| {
+        std::env::var("COLONY_PARALLEL_MIN_CELLS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(PARALLEL_MIN_CELLS)
+    })
+}
 
 /// Where the force kernel finds each rod's partners: a scan of the grid,
 /// or a neighbour list (see [`crate::neighbour_list::NeighbourList`]).
@@ -280,7 +296,7 @@ impl ContactForces {
             .zip(self.chunks.iter_mut())
             .enumerate();
         match pool {
-            Some(pool) if n >= PARALLEL_MIN_CELLS => {
+            Some(pool) if n >= parallel_min_cells() => {
                 pool.scope(|s| {
                     for (c, (out, scratch)) in work {
                         s.spawn(async move {
@@ -472,8 +488,8 @@ mod tests {
     fn parallel_kernel_is_bit_identical_to_serial() {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
         let mut state = CellState::default();
-        for _ in 0..2000 {
-            let p = DVec2::new(rng.random_range(0.0..60.0), rng.random_range(0.0..60.0));
+        for _ in 0..6000 {
+            let p = DVec2::new(rng.random_range(0.0..100.0), rng.random_range(0.0..100.0));
             state.push(
                 Entity::PLACEHOLDER,
                 p,

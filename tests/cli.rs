@@ -32,19 +32,6 @@ where
     command(args).output().expect("starting colony")
 }
 
-/// Start `colony` with `args` from the package root, output captured.
-fn spawn<I, S>(args: I) -> Child
-where
-    I: IntoIterator<Item = S>,
-    S: AsRef<OsStr>,
-{
-    command(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("starting colony")
-}
-
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -374,7 +361,14 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
                 "-q".as_ref(),
             ];
             args.extend(extra.iter().map(OsStr::new));
-            let child = spawn(args);
+            // Use the threads from 64 cells on, so the colony (up to 300
+            // cells, two kernel chunks) really runs the parallel kernel.
+            let child = command(args)
+                .env("COLONY_PARALLEL_MIN_CELLS", "64")
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("starting colony");
             (out, child)
         })
         .collect();
