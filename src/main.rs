@@ -68,6 +68,8 @@ struct Cli {
 enum Command {
     /// Measure cell-steps per second of a full step at several colony sizes
     /// and thread counts, with the time split by stage (see BENCHMARKS.md).
+    /// The colony is grown first, 40× faster than the paper's: about 9 s to
+    /// 1,000 cells and 90 s to 5,000 on two cores, longer for 25,000.
     Bench {
         /// Colony sizes to time, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "1000,10000,25000")]
