@@ -29,6 +29,11 @@ pub struct CoreMeasures {
     pub radial_order_by_pop: Vec<Option<f64>>,
     /// Colony mean of the contact-based local heterozygosity `H0`, over cells with a contact.
     pub heterozygosity: Option<f64>,
+    /// Mean `H0` per population (`H̄0_X`), over its cells with a contact.
+    pub heterozygosity_by_pop: Vec<Option<f64>>,
+    /// The balanced heterozygosity: the mean of the populations' `H̄0_X`
+    /// (`(H̄0_A + H̄0_B)/2` for two), over populations with a defined mean.
+    pub heterozygosity_balanced: Option<f64>,
     /// Largest overlap `h` over contacting pairs, in `d` (0 without contacts).
     pub max_overlap: f64,
     /// Mean overlap over contacting pairs, in `d` (0 without contacts).
@@ -53,6 +58,7 @@ pub fn measure_core(
     let mut m = CoreMeasures {
         count: vec![0; n_pops],
         radial_order_by_pop: vec![None; n_pops],
+        heterozygosity_by_pop: vec![None; n_pops],
         ..Default::default()
     };
     if n == 0 {
@@ -119,14 +125,24 @@ pub fn measure_core(
     };
     let mut h_sum = 0.0;
     let mut h_n = 0;
+    let mut pop_sum = vec![0.0; n_pops];
+    let mut pop_n = vec![0usize; n_pops];
     for i in 0..n {
         let total = same[i] + other[i];
         if total > 0 {
-            h_sum += other[i] as f64 / total as f64;
+            let h0 = other[i] as f64 / total as f64;
+            h_sum += h0;
             h_n += 1;
+            pop_sum[state.pop[i] as usize] += h0;
+            pop_n[state.pop[i] as usize] += 1;
         }
     }
     m.heterozygosity = mean(h_sum, h_n);
+    for (p, slot) in m.heterozygosity_by_pop.iter_mut().enumerate() {
+        *slot = mean(pop_sum[p], pop_n[p]);
+    }
+    let defined: Vec<f64> = m.heterozygosity_by_pop.iter().flatten().copied().collect();
+    m.heterozygosity_balanced = mean(defined.iter().sum(), defined.len());
     m
 }
 
@@ -153,6 +169,10 @@ pub fn record_core_observables(
         record.push(format!("radial_order_{}", p.name), s);
     }
     record.push("heterozygosity", m.heterozygosity);
+    for (p, &h) in pops.iter().zip(&m.heterozygosity_by_pop) {
+        record.push(format!("heterozygosity_{}", p.name), h);
+    }
+    record.push("heterozygosity_balanced", m.heterozygosity_balanced);
     record.push("contacts", m.contacts);
     record.push("max_overlap", m.max_overlap);
     record.push("mean_overlap", m.mean_overlap);
@@ -216,6 +236,9 @@ mod tests {
         assert_eq!(m.contacts, 2);
         // H0: A = 1 (its one contact is B), middle B = 1/2, last B = 0.
         assert!((m.heterozygosity.unwrap() - 0.5).abs() < 1e-12);
+        // Per population: A = 1, B = (1/2 + 0)/2; balanced = (1 + 1/4)/2.
+        assert_eq!(m.heterozygosity_by_pop, vec![Some(1.0), Some(0.25)]);
+        assert!((m.heterozygosity_balanced.unwrap() - 0.625).abs() < 1e-12);
         assert!((m.max_overlap - 0.1).abs() < 1e-12);
         assert!((m.mean_overlap - 0.1).abs() < 1e-12);
     }
