@@ -98,19 +98,29 @@ impl<'a> Dynamics<'a> {
             .map(|(k, l)| 8.0 * k / (self.physics.friction * l))
             .fold(0.0, f64::max))
     }
+}
 
-    /// Translational velocity `F / (ζ l)` of cell `i` under `forces`.
-    #[inline]
-    pub fn velocity(&self, state: &CellState, forces: &ContactForces, i: usize) -> DVec2 {
-        forces.force[i] / (self.physics.friction * state.len[i])
-    }
+/// The equations of motion of one rod under its net contact force and
+/// torque: `dr/dt = F / (ζ l)` and `dθ/dt = 12 τ / (ζ l³)`.
+#[inline]
+pub fn motion(force: DVec2, torque: f64, len: f64, friction: f64) -> (DVec2, f64) {
+    (
+        force / (friction * len),
+        12.0 * torque / (friction * len * len * len),
+    )
+}
 
-    /// Angular velocity `12 τ / (ζ l³)` of cell `i` under `forces`.
-    #[inline]
-    pub fn angular_velocity(&self, state: &CellState, forces: &ContactForces, i: usize) -> f64 {
-        let l = state.len[i];
-        12.0 * forces.torque[i] / (self.physics.friction * l * l * l)
-    }
+/// The slopes `(dr/dt, dθ/dt)` of every cell of `state` under `forces`.
+pub fn slopes(
+    state: &CellState,
+    forces: &ContactForces,
+    friction: f64,
+    out: &mut Vec<(DVec2, f64)>,
+) {
+    out.clear();
+    out.extend(
+        (0..state.len()).map(|i| motion(forces.force[i], forces.torque[i], state.len[i], friction)),
+    );
 }
 
 /// A failed step.
@@ -182,9 +192,9 @@ pub fn euler_update(
     dt: f64,
 ) -> f64 {
     let mut max_move: f64 = 0.0;
+    let friction = dynamics.physics.friction;
     for i in 0..state.len() {
-        let v = dynamics.velocity(state, forces, i);
-        let w = dynamics.angular_velocity(state, forces, i);
+        let (v, w) = motion(forces.force[i], forces.torque[i], state.len[i], friction);
         max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * state.len[i]));
         state.pos[i] += dt * v;
         state.theta[i] += dt * w;
@@ -252,14 +262,8 @@ impl Stepper for Heun {
     ) -> Result<StepReport, StepError> {
         let dt = self.dt;
         let n = state.len();
-        self.slope.clear();
-        for i in 0..n {
-            let f = dynamics.forces;
-            self.slope.push((
-                dynamics.velocity(state, f, i),
-                dynamics.angular_velocity(state, f, i),
-            ));
-        }
+        let friction = dynamics.physics.friction;
+        slopes(state, dynamics.forces, friction, &mut self.slope);
         self.predicted.clone_from(state);
         let p = &mut self.predicted;
         for (i, &(v, w)) in self.slope.iter().enumerate() {
@@ -268,14 +272,11 @@ impl Stepper for Heun {
             p.len[i] += dt * p.rate[i];
         }
         let predicted = std::mem::take(&mut self.predicted);
-        let friction = dynamics.physics.friction;
         let mut error: f64 = 0.0;
         let result = dynamics.forces_at(&predicted).map(|f2| {
             let mut max_move: f64 = 0.0;
             for i in 0..n {
-                let l = predicted.len[i];
-                let v2 = f2.force[i] / (friction * l);
-                let w2 = 12.0 * f2.torque[i] / (friction * l * l * l);
+                let (v2, w2) = motion(f2.force[i], f2.torque[i], predicted.len[i], friction);
                 let (v1, w1) = self.slope[i];
                 let (v, w) = (0.5 * (v1 + v2), 0.5 * (w1 + w2));
                 error = error
@@ -447,18 +448,6 @@ impl Rkc {
     pub fn stages_for(dt: f64, rho: f64) -> usize {
         let s = (1.1 * dt * rho / 0.653).sqrt().ceil() as usize;
         s.clamp(2, 10_000)
-    }
-}
-
-/// The slopes `(dr/dt, dθ/dt)` of every cell of `state` under `forces`.
-fn slopes(state: &CellState, forces: &ContactForces, friction: f64, out: &mut Vec<(DVec2, f64)>) {
-    out.clear();
-    for i in 0..state.len() {
-        let l = state.len[i];
-        out.push((
-            forces.force[i] / (friction * l),
-            12.0 * forces.torque[i] / (friction * l * l * l),
-        ));
     }
 }
 

@@ -134,14 +134,25 @@ pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
 pub fn for_each_contact(
     grid: &NeighbourGrid,
     law: &ContactLaw,
+    f: impl FnMut(usize, usize, Contact),
+) {
+    for_each_contact_in(&grid.rods, &grid.source, Partners::Grid(grid), law, f);
+}
+
+/// [`for_each_contact`] over `rods` (sorted order, `source` mapping each to
+/// its packed index) with the partners given by `partners`.
+pub fn for_each_contact_in(
+    rods: &[Rod],
+    source: &[u32],
+    partners: Partners<'_>,
+    law: &ContactLaw,
     mut f: impl FnMut(usize, usize, Contact),
 ) {
     let mut near = Vec::new();
-    for k in 0..grid.rods.len() {
-        let count = grid.near_pairs(k, k + 1, &mut near);
-        for &m in &near[..count] {
-            if let Some(c) = contact(&grid.rods[k], &grid.rods[m as usize], law) {
-                f(grid.source[k] as usize, grid.source[m as usize] as usize, c);
+    for k in 0..rods.len() {
+        for &m in partners.of(k, &mut near) {
+            if let Some(c) = contact(&rods[k], &rods[m as usize], law) {
+                f(source[k] as usize, source[m as usize] as usize, c);
             }
         }
     }
@@ -211,6 +222,26 @@ pub enum Partners<'a> {
     },
 }
 
+impl<'a> Partners<'a> {
+    /// The partners of sorted rod `k` that come after it (`near` is scratch
+    /// space for a grid scan).
+    #[inline]
+    pub fn of<'b>(&self, k: usize, near: &'b mut Vec<u32>) -> &'b [u32]
+    where
+        'a: 'b,
+    {
+        match *self {
+            Partners::Grid(grid) => {
+                let count = grid.near_pairs(k, k + 1, near);
+                &near[..count]
+            }
+            Partners::List { start, partners } => {
+                &partners[start[k] as usize..start[k + 1] as usize]
+            }
+        }
+    }
+}
+
 /// Contacts of the rods of one chunk (sorted indices `base..base + out.len()`)
 /// with every partner after them in sorted order: each pair is evaluated
 /// once. Actions and reactions on rods inside the chunk go into `out`;
@@ -234,16 +265,7 @@ fn chunk_contacts(
     *max_overlap = 0.0;
     for k in base..end {
         let a = &rods[k];
-        let list: &[u32] = match partners {
-            Partners::Grid(grid) => {
-                let count = grid.near_pairs(k, k + 1, near);
-                &near[..count]
-            }
-            Partners::List { start, partners } => {
-                &partners[start[k] as usize..start[k + 1] as usize]
-            }
-        };
-        for &m in list {
+        for &m in partners.of(k, near) {
             let m = m as usize;
             let b = &rods[m];
             if let Some(c) = contact(a, b, law) {

@@ -10,7 +10,7 @@
 //! apart cannot have come closer than `d`.
 
 use crate::geometry::closest_points_segments;
-use crate::mechanics::{Contact, ContactForces, ContactLaw, Partners, contact};
+use crate::mechanics::{Contact, ContactForces, ContactLaw, Partners, for_each_contact_in};
 use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod};
 use bevy_ecs::prelude::*;
 use bevy_tasks::TaskPool;
@@ -140,13 +140,17 @@ impl NeighbourList {
         out.compute_with(
             &self.rods,
             &self.grid.source,
-            Partners::List {
-                start: &self.start,
-                partners: &self.partners,
-            },
+            self.partners_list(),
             law,
             pool,
         );
+    }
+
+    fn partners_list(&self) -> Partners<'_> {
+        Partners::List {
+            start: &self.start,
+            partners: &self.partners,
+        }
     }
 
     /// Call `f(i, j, contact)` for every overlapping pair of `state` (packed
@@ -155,20 +159,10 @@ impl NeighbourList {
         &mut self,
         state: &CellState,
         law: &ContactLaw,
-        mut f: impl FnMut(usize, usize, Contact),
+        f: impl FnMut(usize, usize, Contact),
     ) -> Result<(), GridError> {
         self.update(state, law.width)?;
-        for k in 0..self.rods.len() {
-            for &m in &self.partners[self.start[k] as usize..self.start[k + 1] as usize] {
-                if let Some(c) = contact(&self.rods[k], &self.rods[m as usize], law) {
-                    f(
-                        self.grid.source[k] as usize,
-                        self.grid.source[m as usize] as usize,
-                        c,
-                    );
-                }
-            }
-        }
+        for_each_contact_in(&self.rods, &self.grid.source, self.partners_list(), law, f);
         Ok(())
     }
 }

@@ -181,11 +181,13 @@ pub fn relax_while_growing(
         forces.compute(&grid, &law, workers.pool.as_ref());
         for i in 0..state.len() {
             let l = state.len[i];
-            let mut dr = settings.dt * forces.force[i] / (physics.friction * l);
+            let (v, w) =
+                crate::integrate::motion(forces.force[i], forces.torque[i], l, physics.friction);
+            let mut dr = settings.dt * v;
             if dr.length() > cap {
                 dr *= cap / dr.length();
             }
-            let mut dth = settings.dt * 12.0 * forces.torque[i] / (physics.friction * l * l * l);
+            let mut dth = settings.dt * w;
             let tip = 0.5 * l * dth.abs();
             if tip > cap {
                 dth *= cap / tip;
