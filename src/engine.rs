@@ -203,6 +203,10 @@ pub struct FrameCells {
     pub state: CellState,
     /// Grid over them.
     pub grid: NeighbourGrid,
+    /// Counts, area, centre of mass and radius.
+    pub shape: crate::measure::ColonyShape,
+    /// Contacting pairs and overlaps.
+    pub contacts: crate::measure::Contacts,
 }
 
 /// Number of cells after the current step's divisions.
@@ -449,6 +453,8 @@ pub fn pack_frame_cells(
     cells: PackQuery,
     mut frame: ResMut<FrameCells>,
     physics: Res<Physics>,
+    law: Res<Law>,
+    populations: Res<crate::params::Populations>,
     mut failure: ResMut<SimFailure>,
 ) {
     let frame = &mut *frame;
@@ -456,6 +462,7 @@ pub fn pack_frame_cells(
     if let Err(e) = frame.grid.rebuild(&frame.state, physics.width) {
         failure.0.get_or_insert(e.to_string());
     }
+    crate::measure::fill_frame(frame, &law, populations.list.len());
 }
 
 /// The engine: resources, the step schedule and the observe schedule.
@@ -502,6 +509,8 @@ impl Plugin for SimulationPlugin {
             .init_resource::<InterruptFlag>()
             .init_resource::<FrameInfo>()
             .init_resource::<FrameCells>()
+            .init_resource::<crate::measure::CellColumns>()
+            .init_resource::<crate::measure::FrameTables>()
             .init_resource::<DivideTimer>()
             .init_resource::<CellCount>()
             .init_resource::<crate::growth::Births>()
@@ -537,6 +546,11 @@ impl Plugin for SimulationPlugin {
                     run_observers.in_set(SimulationSystems::Measure),
                 ),
             )
-            .add_systems(Observe, pack_frame_cells.in_set(ObserveSystems::Begin));
+            .add_systems(
+                Observe,
+                (pack_frame_cells, crate::measure::clear_frame_outputs)
+                    .chain()
+                    .in_set(ObserveSystems::Begin),
+            );
     }
 }

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod components;
+pub mod correlation;
 pub mod engine;
 pub mod geometry;
 pub mod growth;
@@ -11,8 +12,10 @@ pub mod measure;
 pub mod mechanics;
 pub mod neighbour_list;
 pub mod neighbours;
+pub mod nematic;
 pub mod output;
 pub mod params;
+pub mod periphery;
 pub mod placement;
 pub mod progress;
 pub mod run;

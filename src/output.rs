@@ -1,5 +1,6 @@
 //! Output files: `observables.csv`, `timing.csv`, `lineage.csv` and
-//! `snapshots/frame_NNNNN.csv`, written and flushed frame by frame so that a
+//! `snapshots/frame_NNNNN.csv` (plus `<measurement>/frame_NNNNN.csv` for
+//! measurements with tables of their own), written and flushed frame by frame so that a
 //! crash or an interrupt loses at most the frame in progress.
 //!
 //! Numbers are written in Rust's shortest round-trip form, so two runs with
@@ -7,8 +8,9 @@
 //! wall-clock times). An undefined value is an empty field, never `NaN`.
 
 use crate::components::{CellId, GrowthRate, Length, Orientation, Population, Position};
-use crate::engine::{FrameInfo, StageTimes, Workers};
+use crate::engine::{FrameCells, FrameInfo, StageTimes, Workers};
 use crate::growth::{Births, SimClock};
+use crate::measure::{CellColumns, FrameTables};
 use crate::params::{Physics, Populations};
 use bevy_ecs::prelude::*;
 use std::fs::File;
@@ -200,6 +202,7 @@ pub type SnapshotQuery<'w, 's> = Query<
     'w,
     's,
     (
+        Entity,
         &'static CellId,
         &'static Position,
         &'static Orientation,
@@ -213,13 +216,32 @@ fn write_snapshot(
     path: &Path,
     cells: &SnapshotQuery,
     populations: &Populations,
+    extra: &CellColumns,
+    packed: &FrameCells,
 ) -> Result<(), String> {
     let mut rows: Vec<_> = cells.iter().collect();
-    rows.sort_by_key(|r| r.0.id);
+    rows.sort_by_key(|r| r.1.id);
     let mut f = CsvFile::create(path).map_err(|e| format!("creating {}: {e}", path.display()))?;
-    f.write_line(SNAPSHOT_HEADER)?;
+    let mut header = SNAPSHOT_HEADER.to_string();
+    for (name, _) in &extra.columns {
+        header.push(',');
+        header.push_str(name);
+    }
+    f.write_line(&header)?;
+    // Packed index of each entity, for the measurements' per-cell columns.
+    let index: std::collections::HashMap<Entity, usize> = if extra.columns.is_empty() {
+        Default::default()
+    } else {
+        packed
+            .state
+            .entity
+            .iter()
+            .enumerate()
+            .map(|(k, &e)| (e, k))
+            .collect()
+    };
     let mut line = String::new();
-    for (id, p, o, l, g, pop) in rows {
+    for (entity, id, p, o, l, g, pop) in rows {
         line.clear();
         use std::fmt::Write as _;
         let parent = id.parent.map(|p| p.to_string()).unwrap_or_default();
@@ -236,6 +258,16 @@ fn write_snapshot(
             Value::Float(l.0),
             rate
         );
+        if !extra.columns.is_empty() {
+            let k = index.get(&entity).copied();
+            for (_, values) in &extra.columns {
+                let v = k
+                    .and_then(|k| values.get(k))
+                    .copied()
+                    .unwrap_or(Value::Missing);
+                let _ = write!(line, ",{v}");
+            }
+        }
         f.write_line(&line)?;
     }
     f.flush()
@@ -253,6 +285,9 @@ pub fn write_frame_files(
     populations: Res<Populations>,
     mut births: ResMut<Births>,
     cells: SnapshotQuery,
+    extra: Res<CellColumns>,
+    tables: Res<FrameTables>,
+    packed: Res<FrameCells>,
 ) {
     let Some(mut out) = out else {
         births.0.clear();
@@ -278,7 +313,20 @@ pub fn write_frame_files(
         }
         out.lineage.flush()?;
         if frame.snapshot {
-            write_snapshot(&out.snapshot_path(frame.index), &cells, &populations)?;
+            write_snapshot(
+                &out.snapshot_path(frame.index),
+                &cells,
+                &populations,
+                &extra,
+                &packed,
+            )?;
+        }
+        for (folder, text) in &tables.tables {
+            let dir = out.dir.join(folder);
+            std::fs::create_dir_all(&dir)
+                .map_err(|e| format!("creating {}: {e}", dir.display()))?;
+            let path = dir.join(format!("frame_{:05}.csv", frame.index));
+            std::fs::write(&path, text).map_err(|e| format!("writing {}: {e}", path.display()))?;
         }
         Ok(())
     })();

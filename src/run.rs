@@ -234,7 +234,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
                 write_frame_files.in_set(ObserveSystems::Write),
             ),
         );
-    crate::engine::add_measurement(&mut app, crate::measure::record_core_observables);
+    crate::measure::add_measurements(&mut app, &s.measurements);
     for entry in &scenario.plugins {
         entry.plugin.build(&mut app);
     }

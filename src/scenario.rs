@@ -258,6 +258,9 @@ pub struct ScenarioSettings {
     pub stop: StopSpec,
     /// Output rates.
     pub output: OutputSpec,
+    /// Measurements beyond the core columns, each with its cadence
+    /// (default: radial order and heterozygosity every frame).
+    pub measurements: crate::measure::MeasurementsSpec,
     /// Scenario plugins in placement order, each `name(settings…)`.
     pub plugins: Vec<Box<RawValue>>,
 }
@@ -287,6 +290,7 @@ impl Default for ScenarioSettings {
             guard: GuardSpec::default(),
             stop: StopSpec::default(),
             output: OutputSpec::default(),
+            measurements: crate::measure::MeasurementsSpec::scenario_default(),
             plugins: Vec::new(),
         }
     }
@@ -542,6 +546,8 @@ impl ScenarioSettings {
                 si,
             )?;
         }
+        self.measurements
+            .validate(self.populations.iter().any(|p| p.passive))?;
         Ok(())
     }
 
@@ -668,6 +674,9 @@ impl Scenario {
 
     /// Let every plugin fill in its defaults and check itself against the scenario.
     pub fn resolve(&mut self) -> Result<(), InputError> {
+        let pops = &self.settings.populations;
+        let mean_length = pops.iter().map(|p| p.aspect_ratio).sum::<f64>() / pops.len() as f64;
+        self.settings.measurements.resolve(mean_length);
         let populations = self.settings.population_table();
         let ctx = ScenarioContext {
             physics: &self.settings.physics,

@@ -282,8 +282,8 @@ fn smoke_run_writes_every_output_file() {
         let s = Csv::read(&out.join("snapshots").join(name));
         assert_eq!(
             s.header.join(","),
-            "id,parent,population,x,y,theta,length,growth_rate",
-            "{name}"
+            "id,parent,population,x,y,theta,length,growth_rate,s_r,h0",
+            "{name}: the base columns, then the default measurements' per-cell columns"
         );
         assert_eq!(s.rows.len() as u64, expected_n, "{name}: one row per cell");
         let n_a = s.rows.iter().filter(|r| r[2] == "A").count() as u64;
@@ -909,4 +909,127 @@ fn progress_to_a_pipe_is_plain_lines_without_escape_codes() {
     let o = run_smoke(&dir.path().join("quiet"), &[]);
     assert_success(&o, "quiet smoke");
     assert!(o.stderr.is_empty(), "{}", stderr(&o));
+}
+
+// ----------------------------------------------------------------- measurement selection
+
+/// `scenarios/smoke.ron` with `measurements` set to `spec`, run into a temp dir.
+fn run_smoke_measuring(spec: &str) -> (Output, tempfile::TempDir) {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron")).replace(
+        "    plugins: [",
+        &format!("    measurements: {spec},\n    plugins: ["),
+    );
+    let path = tmp.path().join("measuring.ron");
+    std::fs::write(&path, text).unwrap();
+    let o = colony([
+        OsStr::new("--scenario"),
+        path.as_os_str(),
+        OsStr::new("--out"),
+        tmp.path().join("out").as_os_str(),
+        OsStr::new("-q"),
+    ]);
+    (o, tmp)
+}
+
+#[test]
+fn a_scenario_measures_only_what_it_lists() {
+    // Nothing listed: the core columns only, no per-cell columns, no tables.
+    let (o, tmp) = run_smoke_measuring("()");
+    assert_success(&o, "measurements: ()");
+    let out = tmp.path().join("out");
+    let obs = Csv::read(&out.join("observables.csv"));
+    assert_eq!(
+        obs.header.join(","),
+        "frame,step,t_over_T,n_cells,n_A,n_B,area,com_x,com_y,radius,contacts,max_overlap,mean_overlap,dt"
+    );
+    for (name, _) in snapshots(&out) {
+        let s = Csv::read(&out.join("snapshots").join(name));
+        assert_eq!(
+            s.header.join(","),
+            "id,parent,population,x,y,theta,length,growth_rate"
+        );
+    }
+    let folders: BTreeSet<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(folders, BTreeSet::from(["snapshots".to_string()]));
+
+    // Periphery every frame, nematic every second frame, correlation at the end.
+    let (o, tmp) = run_smoke_measuring(
+        "(periphery: (extra_widths: [10]), nematic: (at: Every(2)), correlation: (at: Last))",
+    );
+    assert_success(&o, "periphery + nematic + correlation");
+    let out = tmp.path().join("out");
+    let obs = Csv::read(&out.join("observables.csv"));
+    for c in [
+        "periphery_fraction_A",
+        "periphery_fraction_B_w10",
+        "nematic_order",
+        "correlation_length",
+    ] {
+        obs.col(c);
+    }
+    for c in ["radial_order", "heterozygosity", "tracer_depth"] {
+        assert!(!obs.header.iter().any(|h| h == c), "{c} was not asked for");
+    }
+    let last = obs.rows.len() - 1;
+    assert!(last >= 3, "the smoke run has several frames");
+    for row in 0..=last {
+        let frame = obs.int(row, "frame");
+        let field = |c: &str| obs.rows[row][obs.col(c)].clone();
+        let fa = obs.float(row, "periphery_fraction_A");
+        assert!((fa + obs.float(row, "periphery_fraction_B") - 1.0).abs() < 1e-12);
+        assert_eq!(
+            !field("nematic_order").is_empty(),
+            frame.is_multiple_of(2) || row == last,
+            "frame {frame}: nematic_order {:?}",
+            field("nematic_order")
+        );
+        assert_eq!(
+            out.join("nematic")
+                .join(format!("frame_{frame:05}.csv"))
+                .exists(),
+            frame.is_multiple_of(2) || row == last
+        );
+        assert_eq!(
+            out.join("correlation")
+                .join(format!("frame_{frame:05}.csv"))
+                .exists(),
+            row == last
+        );
+    }
+    let final_ = Csv::read(
+        &out.join("snapshots")
+            .join(format!("frame_{:05}.csv", obs.int(last, "frame"))),
+    );
+    assert!(
+        final_
+            .header
+            .ends_with(&["peripheral".to_string(), "boundary_distance".to_string()])
+    );
+    let flagged = final_
+        .rows
+        .iter()
+        .filter(|r| r[final_.col("peripheral")] == "1")
+        .count() as u64;
+    assert_eq!(flagged, obs.int(last, "periphery_cells"));
+}
+
+#[test]
+fn bad_measurement_settings_are_refused() {
+    let (o, tmp) = run_smoke_measuring("(periphry: ())");
+    let path = tmp.path().join("measuring.ron").display().to_string();
+    assert_input_error(&o, &[&format!("{path}:11:20:"), "periphry"]);
+    let (o, _tmp) = run_smoke_measuring("(tracer_depth: ())");
+    assert_input_error(&o, &["measurements.tracer_depth", "passive"]);
+    let (o, _tmp) = run_smoke_measuring("(correlation: (bins: 1))");
+    assert_input_error(&o, &["measurements.correlation.bins"]);
+    let (o, _tmp) = run_smoke_measuring("(periphery: (extra_widths: [2, -1]))");
+    assert_input_error(&o, &["measurements.periphery.extra_widths[1]"]);
+    let (o, _tmp) = run_smoke_measuring("(nematic: (at: Every(0)))");
+    assert_input_error(&o, &["measurements.nematic.at"]);
 }

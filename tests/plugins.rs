@@ -559,16 +559,17 @@ type Row = (Option<u64>, String, f64, f64, f64, f64, Option<f64>);
 fn read_snapshot(path: &Path) -> BTreeMap<u64, Row> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
-    assert_eq!(
-        lines.next(),
-        Some("id,parent,population,x,y,theta,length,growth_rate")
+    let header = lines.next().unwrap_or_default();
+    assert!(
+        header.starts_with("id,parent,population,x,y,theta,length,growth_rate"),
+        "{header}"
     );
     let f = |s: &str| -> f64 { s.parse().unwrap_or_else(|_| panic!("{s:?}")) };
     let opt = |s: &str| (!s.is_empty()).then(|| f(s));
     let mut rows = BTreeMap::new();
     for l in lines {
         let v: Vec<&str> = l.split(',').collect();
-        assert_eq!(v.len(), 8, "{l}");
+        assert_eq!(v.len(), header.split(',').count(), "{l}");
         let parent = (!v[1].is_empty()).then(|| v[1].parse().unwrap());
         let row = (
             parent,
