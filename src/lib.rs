@@ -8,6 +8,7 @@ pub mod engine;
 pub mod geometry;
 pub mod growth;
 pub mod integrate;
+pub mod lineage;
 pub mod measure;
 pub mod mechanics;
 pub mod neighbour_list;

@@ -19,6 +19,7 @@ use std::sync::atomic::Ordering;
     version,
     about,
     long_about,
+    after_long_help = colony::measure::MEASUREMENTS_HELP,
     subcommand_negates_reqs = true
 )]
 struct Cli {
@@ -60,7 +61,7 @@ struct Cli {
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
     /// Print nothing but errors.
-    #[arg(long, short)]
+    #[arg(long, short, global = true)]
     quiet: bool,
 }
 
@@ -83,6 +84,54 @@ enum Command {
         /// Least wall seconds per measurement.
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
+    },
+    /// Lineage analyses of a finished run, from its snapshots: ancestor
+    /// trajectories of chosen final cells (positions, distance to the
+    /// boundary, local radial order through time; paper Fig. 3C-D) and the
+    /// probability that peripheral vs bulk cells descend from a lineage with
+    /// s_r above a threshold for two division times (Fig. 4G). Writes
+    /// trajectories.csv and radial_history.csv into RUN_DIR/lineage.
+    Lineage {
+        /// Output folder of a finished run.
+        #[arg(value_name = "RUN_DIR")]
+        run: PathBuf,
+        /// Final cells to trace, by id, comma-separated [default: a random sample].
+        #[arg(long, value_delimiter = ',', value_name = "IDS")]
+        cells: Vec<u64>,
+        /// Random final cells to trace from the periphery and from the bulk, each.
+        #[arg(long, default_value_t = 10, value_name = "N")]
+        sample: usize,
+        /// Seed of the random samples.
+        #[arg(long, default_value_t = 1, value_name = "N")]
+        seed: u64,
+        /// Local radial order above which a lineage counts as radially aligned.
+        #[arg(
+            long,
+            default_value_t = 0.8,
+            allow_negative_numbers = true,
+            value_name = "S"
+        )]
+        threshold: f64,
+        /// How long, in division times, the lineage must stay above the threshold.
+        #[arg(long, default_value_t = 2.0, value_name = "T")]
+        window: f64,
+        /// Most bulk cells drawn for the radial history (the paper's 1000).
+        #[arg(long, default_value_t = 1000, value_name = "N")]
+        bulk_sample: usize,
+        /// Periphery width in d [default: the run's periphery width, or 5].
+        #[arg(long, value_name = "W")]
+        width: Option<f64>,
+        /// Alpha radius in d [default: the run's, or 7.69].
+        #[arg(long, value_name = "R")]
+        alpha_radius: Option<f64>,
+        /// Output folder [default: RUN_DIR/lineage].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Keep descendants of cells that were peripheral at the first
+        /// snapshot in the radial history (the paper leaves them out; in a
+        /// 50-cell droplet that is nearly every cell).
+        #[arg(long)]
+        keep_initial_periphery: bool,
     },
 }
 
@@ -113,6 +162,34 @@ fn main() -> ExitCode {
             min_steps,
             min_seconds,
         }) => bench(cells, threads, *min_steps, *min_seconds),
+        Some(Command::Lineage {
+            run,
+            cells,
+            sample,
+            seed,
+            threshold,
+            window,
+            bulk_sample,
+            width,
+            alpha_radius,
+            out,
+            keep_initial_periphery,
+        }) => lineage(
+            run,
+            &colony::lineage::LineageOptions {
+                cells: cells.clone(),
+                sample: *sample,
+                seed: *seed,
+                threshold: *threshold,
+                window: *window,
+                bulk_sample: *bulk_sample,
+                width: *width,
+                alpha_radius: *alpha_radius,
+                out: out.clone(),
+                keep_initial_periphery: *keep_initial_periphery,
+            },
+            cli.quiet,
+        ),
         None => execute(&cli),
     };
     match result {
@@ -147,6 +224,34 @@ fn bench(
             let row = colony::bench::time_steps(cells, t, min_steps, min_seconds)?;
             println!("{}", row.csv());
         }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn lineage(
+    run: &std::path::Path,
+    opts: &colony::lineage::LineageOptions,
+    quiet: bool,
+) -> Result<ExitCode, RunError> {
+    let s = colony::lineage::analyse(run, opts)?;
+    if !quiet {
+        if s.excluded > 0 {
+            eprintln!(
+                "colony lineage: {} final cells left out of the radial history: they descend from cells peripheral at the first snapshot (--keep-initial-periphery keeps them)",
+                s.excluded
+            );
+        }
+        for (group, n, radial) in &s.radial {
+            eprintln!(
+                "colony lineage: {group}: {radial} of {n} cells descend from a radially aligned lineage"
+            );
+        }
+        eprintln!(
+            "colony lineage: {} snapshot frames, {} cells traced; output in {}",
+            s.frames,
+            s.traced,
+            s.out.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1033,3 +1033,143 @@ fn bad_measurement_settings_are_refused() {
     let (o, _tmp) = run_smoke_measuring("(nematic: (at: Every(0)))");
     assert_input_error(&o, &["measurements.nematic.at"]);
 }
+
+// ----------------------------------------------------------------- lineage
+
+#[test]
+fn lineage_analysis_agrees_with_the_run_and_its_lineage() {
+    // Snapshots every frame, periphery measured in the run for the cross-check.
+    let tmp = tempfile::tempdir().unwrap();
+    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron"))
+        .replace("snapshot_interval: 1.0", "snapshot_interval: 0.25")
+        .replace(
+            "    plugins: [",
+            "    measurements: (periphery: (width: 2)),\n    plugins: [",
+        );
+    let scenario = tmp.path().join("lineage.ron");
+    std::fs::write(&scenario, text).unwrap();
+    let out = tmp.path().join("out");
+    let o = colony([
+        OsStr::new("--scenario"),
+        scenario.as_os_str(),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("-q"),
+    ]);
+    assert_success(&o, "the run");
+    let o = colony([
+        OsStr::new("lineage"),
+        out.as_os_str(),
+        OsStr::new("--sample"),
+        OsStr::new("1000"),
+        OsStr::new("--window"),
+        OsStr::new("0.5"),
+        OsStr::new("--threshold"),
+        OsStr::new("0.3"),
+        OsStr::new("--keep-initial-periphery"),
+    ]);
+    assert_success(&o, "colony lineage");
+    let traj = Csv::read(&out.join("lineage/trajectories.csv"));
+    let parents: HashMap<String, String> = Csv::read(&out.join("lineage.csv"))
+        .rows
+        .into_iter()
+        .map(|r| (r[0].clone(), r[1].clone()))
+        .collect();
+    let is_ancestor = |a: &str, id: &str| {
+        let mut id = id.to_string();
+        loop {
+            if id == a {
+                return true;
+            }
+            match parents.get(&id) {
+                Some(p) if !p.is_empty() => id = p.clone(),
+                _ => return false,
+            }
+        }
+    };
+    // Each traced cell: one row per snapshot frame, its ancestor at that time,
+    // with the run's own peripheral flag and boundary distance.
+    let n_snaps = snapshots(&out).len();
+    let mut by_cell: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (k, r) in traj.rows.iter().enumerate() {
+        by_cell
+            .entry(r[traj.col("final_id")].clone())
+            .or_default()
+            .push(k);
+    }
+    let obs = Csv::read(&out.join("observables.csv"));
+    let last = obs.rows.len() - 1;
+    let final_snap = Csv::read(
+        &out.join("snapshots")
+            .join(format!("frame_{:05}.csv", obs.int(last, "frame"))),
+    );
+    assert_eq!(
+        by_cell.len(),
+        final_snap.rows.len(),
+        "--sample 1000 traces every cell"
+    );
+    let mut radial = [0usize; 2];
+    let mut cells = [0usize; 2];
+    for (id, rows) in &by_cell {
+        assert_eq!(rows.len(), n_snaps, "cell {id}");
+        let mut previous = String::new();
+        let mut samples = Vec::new();
+        for &k in rows {
+            let r = &traj.rows[k];
+            let ancestor = &r[traj.col("ancestor_id")];
+            assert!(
+                is_ancestor(ancestor, id),
+                "{ancestor} is not an ancestor of {id}"
+            );
+            if !previous.is_empty() {
+                assert!(is_ancestor(&previous, ancestor), "ancestors out of order");
+            }
+            previous = ancestor.clone();
+            let frame: u64 = r[traj.col("frame")].parse().unwrap();
+            let snap = Csv::read(&out.join("snapshots").join(format!("frame_{frame:05}.csv")));
+            let row = snap
+                .rows
+                .iter()
+                .find(|s| s[0] == *ancestor)
+                .expect("the ancestor is in the snapshot");
+            assert_eq!(r[traj.col("peripheral")], row[snap.col("peripheral")]);
+            let (a, b): (f64, f64) = (
+                r[traj.col("boundary_distance")].parse().unwrap(),
+                row[snap.col("boundary_distance")].parse().unwrap(),
+            );
+            assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+            samples.push((
+                r[traj.col("t_over_T")].parse::<f64>().unwrap(),
+                r[traj.col("s_r")].parse::<f64>().unwrap(),
+            ));
+        }
+        let group = usize::from(traj.rows[rows[0]][traj.col("final_group")] == "bulk");
+        cells[group] += 1;
+        radial[group] += usize::from(colony::lineage::sustained_above(&samples, 0.3, 0.5));
+    }
+    // The radial history counts the same lineages.
+    let hist = Csv::read(&out.join("lineage/radial_history.csv"));
+    for (g, name) in ["periphery", "bulk"].iter().enumerate() {
+        let row = hist
+            .rows
+            .iter()
+            .find(|r| r[0] == *name && r[1] == "all")
+            .unwrap();
+        assert_eq!(row[2].parse::<usize>().unwrap(), cells[g], "{name} cells");
+        assert_eq!(
+            row[3].parse::<usize>().unwrap(),
+            radial[g],
+            "{name} radial lineages"
+        );
+    }
+    assert!(cells[0] > 0 && cells[1] > 0);
+
+    // An id that is not in the last snapshot is bad input.
+    let o = colony([
+        OsStr::new("lineage"),
+        out.as_os_str(),
+        OsStr::new("--cells"),
+        OsStr::new("12345"),
+    ]);
+    assert_input_error(&o, &["12345", "last snapshot"]);
+}
