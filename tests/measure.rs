@@ -154,6 +154,34 @@ fn two_half_disks_mix_only_at_their_interface() {
 }
 
 #[test]
+fn the_radius_rule_sees_the_neighbours_within_its_radius() {
+    // On the 0.95 lattice the six touching neighbours are at 0.95 and the
+    // next ones at 1.65: a radius of 1 finds exactly the contacts, 2 finds
+    // the second shell too.
+    use colony::measure::pairs_within;
+    let s = lattice_state(|p, _| u16::from(p.y > -0.1));
+    let mut by_contact: Vec<(u32, u32)> = contacts_of(&s)
+        .into_iter()
+        .map(|(i, j)| (i.min(j), i.max(j)))
+        .collect();
+    by_contact.sort_unstable();
+    let within = pairs_within(&s.pos, 1.0);
+    assert!(
+        within == by_contact,
+        "{} pairs within 1 d, {} contacts",
+        within.len(),
+        by_contact.len()
+    );
+    let wide = pairs_within(&s.pos, 2.0);
+    assert!(wide.len() > 2 * by_contact.len());
+    // Wider neighbourhoods see more of the other half near the interface.
+    let h_wide = local_heterozygosity(&s.pop, &wide);
+    let h_contact = local_heterozygosity(&s.pop, &by_contact);
+    let mean = |h: &[Option<f64>]| means_by_population(h, &s.pop, 2).0.unwrap();
+    assert!(mean(&h_wide) > mean(&h_contact));
+}
+
+#[test]
 fn alternating_rows_mix_highly() {
     // Rows alternate A, B: a cell's four neighbours in the rows above and below are of the other type.
     let row = 0.95 * 0.75f64.sqrt();
