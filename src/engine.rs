@@ -140,6 +140,8 @@ pub struct StageTimes {
     pub cell_steps: u64,
     /// Force evaluations since the last frame.
     pub evaluations: u64,
+    /// Rejected trial steps since the last frame (adaptive steppers).
+    pub rejected: u64,
 }
 
 /// When to stop.
@@ -387,6 +389,7 @@ pub fn integrate_cells(
     times.steps += 1;
     times.cell_steps += state.len() as u64;
     times.evaluations += report.evaluations as u64;
+    times.rejected += report.rejected as u64;
     times.integrate += start.elapsed();
 }
 

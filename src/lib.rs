@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod accuracy;
 pub mod bench;
 pub mod components;
 pub mod correlation;
@@ -21,6 +22,7 @@ pub mod placement;
 pub mod progress;
 pub mod run;
 pub mod scenario;
+pub mod stability;
 
 /// Scenario plugins. They live in the top-level `plugins/` folder so that the
 /// engine (everything else in this crate) visibly does not depend on them:

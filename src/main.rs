@@ -85,6 +85,88 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
     },
+    /// Speed against accuracy of every stepper on one scenario: a converged
+    /// reference (Heun at the scenario's step, checked against Heun at twice
+    /// it), the seed-to-seed spread of the observables, and each method over
+    /// a ladder of steps or tolerances, all stopped at the same t/T. Writes
+    /// accuracy.csv and band.csv (and each run under OUT/runs/).
+    Accuracy {
+        /// Scenario file (RON).
+        #[arg(long, value_name = "FILE")]
+        scenario: PathBuf,
+        /// Output folder [default: runs/accuracy_<scenario name>].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Replace an earlier comparison in --out.
+        #[arg(long)]
+        force: bool,
+        /// t/T at which every run stops and is compared.
+        #[arg(long, default_value_t = 1.0, value_name = "T")]
+        until_time: f64,
+        /// Seed of the comparison [default: the scenario's]; the band adds seed+1, seed+2, ...
+        #[arg(long, value_name = "N")]
+        seed: Option<u64>,
+        /// Seeds of the seed-to-seed band, the comparison's own included.
+        #[arg(long, default_value_t = 3, value_name = "N")]
+        band_seeds: usize,
+        /// Reference method.
+        #[arg(long, default_value = "heun", value_parser = ["euler", "heun", "rkc"])]
+        reference: String,
+        /// Reference step [default: the scenario's].
+        #[arg(long, value_name = "X")]
+        reference_dt: Option<f64>,
+        /// Methods of the ladder, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun",
+              value_parser = ["euler", "heun", "rkc", "adaptive-heun"])]
+        methods: Vec<String>,
+        /// Steps of euler [default: 1, 2, 4, 8 × the scenario's].
+        #[arg(long, value_delimiter = ',', value_name = "DTS")]
+        euler_dt: Vec<f64>,
+        /// Steps of heun [default: 2, 4, 8 × the scenario's].
+        #[arg(long, value_delimiter = ',', value_name = "DTS")]
+        heun_dt: Vec<f64>,
+        /// Steps of rkc [default: 10, 40, 160, 640 × the scenario's].
+        #[arg(long, value_delimiter = ',', value_name = "DTS")]
+        rkc_dt: Vec<f64>,
+        /// Tolerances of adaptive-heun in d per step [default: 1e-3, 1e-4, 1e-5].
+        #[arg(long, value_delimiter = ',', value_name = "TOLS")]
+        adaptive_tolerance: Vec<f64>,
+        /// Force-kernel threads of each run [default: all cores].
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
+        threads: Option<u32>,
+    },
+    /// The largest stable step of each stepper (loosest tolerance of the
+    /// adaptive one) against aspect ratio and colony size: one-population
+    /// colonies are grown with rkc, and each method is probed from their
+    /// snapshots with steps doubling until the step guard trips. Writes
+    /// stability.csv. About a minute per aspect ratio at the default sizes.
+    Stability {
+        /// Output folder [default: runs/stability].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Replace an earlier result in --out.
+        #[arg(long)]
+        force: bool,
+        /// Aspect ratios, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "2,5,10,15")]
+        aspect_ratios: Vec<f64>,
+        /// Colony sizes (cells) at which to probe, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "100,400")]
+        sizes: Vec<usize>,
+        /// Methods, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun",
+              value_parser = ["euler", "heun", "rkc", "adaptive-heun"])]
+        methods: Vec<String>,
+        /// Steps of each probe.
+        #[arg(long, default_value_t = 100, value_name = "N")]
+        probe_steps: u64,
+        /// RKC step that grows the colonies.
+        #[arg(long, default_value_t = 0.2, value_name = "X")]
+        grow_dt: f64,
+        /// Threads per run [default: all cores].
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
+        threads: Option<u32>,
+    },
     /// Lineage analyses of a finished run, from its snapshots: ancestor
     /// trajectories of chosen final cells (positions, distance to the
     /// boundary, local radial order through time; paper Fig. 3C-D) and the
@@ -162,6 +244,68 @@ fn main() -> ExitCode {
             min_steps,
             min_seconds,
         }) => bench(cells, threads, *min_steps, *min_seconds),
+        Some(Command::Accuracy {
+            scenario,
+            out,
+            force,
+            until_time,
+            seed,
+            band_seeds,
+            reference,
+            reference_dt,
+            methods,
+            euler_dt,
+            heun_dt,
+            rkc_dt,
+            adaptive_tolerance,
+            threads,
+        }) => accuracy(AccuracyArgs {
+            scenario,
+            out,
+            force: *force,
+            until_time: *until_time,
+            seed: *seed,
+            band_seeds: *band_seeds,
+            reference,
+            reference_dt: *reference_dt,
+            methods,
+            lists: [euler_dt, heun_dt, rkc_dt, adaptive_tolerance],
+            threads: *threads,
+            quiet: cli.quiet,
+        }),
+        Some(Command::Stability {
+            out,
+            force,
+            aspect_ratios,
+            sizes,
+            methods,
+            probe_steps,
+            grow_dt,
+            threads,
+        }) => {
+            let opts = colony::stability::StabilityOptions {
+                out: out
+                    .clone()
+                    .unwrap_or_else(|| PathBuf::from("runs/stability")),
+                force: *force,
+                aspect_ratios: aspect_ratios.clone(),
+                sizes: sizes.clone(),
+                methods: methods.clone(),
+                probe_steps: *probe_steps,
+                grow_dt: *grow_dt,
+                threads: threads.map_or_else(
+                    || std::thread::available_parallelism().map_or(1, |n| n.get()),
+                    |t| t as usize,
+                ),
+                verbose: !cli.quiet,
+            };
+            colony::stability::probe(&colony::plugins::registry(), &opts).map(|_| {
+                if !cli.quiet {
+                    eprintln!("colony stability: output in {}", opts.out.display());
+                }
+                ExitCode::SUCCESS
+            })
+        }
         Some(Command::Lineage {
             run,
             cells,
@@ -224,6 +368,91 @@ fn bench(
             let row = colony::bench::time_steps(cells, t, min_steps, min_seconds)?;
             println!("{}", row.csv());
         }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+struct AccuracyArgs<'a> {
+    scenario: &'a PathBuf,
+    out: &'a Option<PathBuf>,
+    force: bool,
+    until_time: f64,
+    seed: Option<u64>,
+    band_seeds: usize,
+    reference: &'a str,
+    reference_dt: Option<f64>,
+    methods: &'a [String],
+    /// Steps of euler, heun, rkc and tolerances of adaptive-heun.
+    lists: [&'a Vec<f64>; 4],
+    threads: Option<u32>,
+    quiet: bool,
+}
+
+fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
+    use colony::accuracy::{AccuracyOptions, Rung, compare, default_ladder};
+    let registry = colony::plugins::registry();
+    let dt0 = Scenario::load(a.scenario, &registry)?.settings.stepper.dt();
+    let mut ladder: Vec<Rung> = default_ladder(dt0)
+        .into_iter()
+        .filter(|r| a.methods.contains(&r.method))
+        .collect();
+    for (method, list) in ["euler", "heun", "rkc", "adaptive-heun"]
+        .iter()
+        .zip(a.lists)
+    {
+        if list.is_empty() {
+            continue;
+        }
+        if let Some(bad) = list.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return Err(RunError::Input(format!(
+                "accuracy: the steps and tolerances of {method} must be finite numbers > 0 (got {bad})"
+            )));
+        }
+        ladder.retain(|r| r.method != *method);
+        if a.methods.iter().any(|m| m == method) {
+            ladder.extend(list.iter().map(|&v| Rung {
+                method: method.to_string(),
+                dt: Some(if *method == "adaptive-heun" { dt0 } else { v }),
+                tolerance: (*method == "adaptive-heun").then_some(v),
+            }));
+        }
+    }
+    let out = a.out.clone().unwrap_or_else(|| {
+        let stem = a
+            .scenario
+            .file_stem()
+            .map_or("run".into(), |s| s.to_string_lossy().into_owned());
+        PathBuf::from("runs").join(format!("accuracy_{stem}"))
+    });
+    let interrupt = InterruptFlag::default();
+    let flag = interrupt.0.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    });
+    let opts = AccuracyOptions {
+        out: out.clone(),
+        force: a.force,
+        until_time: a.until_time,
+        seed: a.seed,
+        band_seeds: a.band_seeds,
+        reference: Some(Rung {
+            method: a.reference.to_string(),
+            dt: Some(a.reference_dt.unwrap_or(dt0)),
+            tolerance: None,
+        }),
+        ladder: Some(ladder),
+        threads: a.threads.map_or_else(
+            || std::thread::available_parallelism().map_or(1, |n| n.get()),
+            |t| t as usize,
+        ),
+        verbose: !a.quiet,
+        interrupt,
+    };
+    compare(a.scenario, &registry, &opts)?;
+    if !a.quiet {
+        eprintln!("colony accuracy: output in {}", out.display());
     }
     Ok(ExitCode::SUCCESS)
 }

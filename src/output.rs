@@ -363,6 +363,7 @@ pub fn write_timing_row(world: &mut World) {
         ("wall_s".into(), Value::Float(wall)),
         ("steps".into(), Value::Int(times.steps)),
         ("force_evaluations".into(), Value::Int(times.evaluations)),
+        ("rejected_steps".into(), Value::Int(times.rejected)),
         ("steps_per_s".into(), Value::Float(per_s(times.steps))),
         (
             "cell_steps_per_s".into(),

@@ -1173,3 +1173,114 @@ fn lineage_analysis_agrees_with_the_run_and_its_lineage() {
     ]);
     assert_input_error(&o, &["12345", "last snapshot"]);
 }
+
+// ----------------------------------------------------------------- accuracy and stability
+
+#[test]
+fn accuracy_compares_every_method_with_a_checked_reference() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("acc");
+    let o = colony([
+        OsStr::new("accuracy"),
+        OsStr::new("--scenario"),
+        OsStr::new("scenarios/smoke.ron"),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("--until-time"),
+        OsStr::new("0.5"),
+        OsStr::new("--band-seeds"),
+        OsStr::new("2"),
+        OsStr::new("--euler-dt"),
+        OsStr::new("0.025,0.05,0.1,0.8"),
+        OsStr::new("--heun-dt"),
+        OsStr::new("0.1"),
+        OsStr::new("--rkc-dt"),
+        OsStr::new("0.5"),
+        OsStr::new("--adaptive-tolerance"),
+        OsStr::new("1e-4"),
+        OsStr::new("-q"),
+    ]);
+    assert_success(&o, "colony accuracy");
+    let acc = Csv::read(&out.join("accuracy.csv"));
+    let row = |role: &str, method: &str, dt: &str| {
+        acc.rows
+            .iter()
+            .position(|r| r[0] == role && r[1] == method && r[2] == dt)
+            .unwrap_or_else(|| panic!("no row {role} {method} {dt}"))
+    };
+    // The reference matches itself; the check (twice its step) differs a little.
+    let r = row("reference", "heun", "0.05");
+    assert_eq!(acc.float(r, "position_rms"), 0.0);
+    let c = row("reference-check", "heun", "0.1");
+    let check = acc.float(c, "position_rms");
+    assert!(check > 0.0 && check < 0.01, "{check}");
+    // Euler converges at first order towards the reference.
+    let e1 = acc.float(row("ladder", "euler", "0.025"), "position_rms");
+    let e2 = acc.float(row("ladder", "euler", "0.05"), "position_rms");
+    let e4 = acc.float(row("ladder", "euler", "0.1"), "position_rms");
+    assert!(e1 < e2 && e2 < e4, "{e1} {e2} {e4}");
+    assert!(e4 / e2 > 1.4 && e4 / e2 < 3.0, "ratio {}", e4 / e2);
+    // Every cell is matched by id, and the cost columns are filled in.
+    let k = row("ladder", "euler", "0.05");
+    assert_eq!(acc.int(k, "matched_cells"), acc.int(k, "cells"));
+    assert_eq!(acc.int(k, "force_evaluations"), acc.int(k, "steps"));
+    let h = row("ladder", "heun", "0.1");
+    assert_eq!(acc.int(h, "force_evaluations"), 2 * acc.int(h, "steps"));
+    // Euler at 0.8 breaks down: recorded as unstable, without errors.
+    let u = row("ladder", "euler", "0.8");
+    assert_eq!(acc.int(u, "stable"), 0);
+    assert_eq!(acc.rows[u][acc.col("position_rms")], "");
+    // Adaptive Heun reports its rejections' column.
+    let a = acc
+        .rows
+        .iter()
+        .position(|r| r[1] == "adaptive-heun" && r[3] == "0.0001")
+        .expect("the adaptive row");
+    acc.int(a, "rejected_steps");
+    // Observables and their errors for the scenario's default measurements.
+    acc.col("radial_order_error");
+    acc.col("heterozygosity_balanced_error");
+    let band = Csv::read(&out.join("band.csv"));
+    assert!(
+        band.rows
+            .iter()
+            .any(|r| r[0] == "radial_order" && r[3] == "2")
+    );
+}
+
+#[test]
+fn stability_finds_where_euler_breaks_down_and_rkc_does_not() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("st");
+    let o = colony([
+        OsStr::new("stability"),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("--aspect-ratios"),
+        OsStr::new("5"),
+        OsStr::new("--sizes"),
+        OsStr::new("60"),
+        OsStr::new("--methods"),
+        OsStr::new("euler,rkc"),
+        OsStr::new("--probe-steps"),
+        OsStr::new("20"),
+        OsStr::new("-q"),
+    ]);
+    assert_success(&o, "colony stability");
+    let s = Csv::read(&out.join("stability.csv"));
+    assert_eq!(s.rows.len(), 2);
+    let euler = s.rows.iter().position(|r| r[0] == "euler").unwrap();
+    let rkc = s.rows.iter().position(|r| r[0] == "rkc").unwrap();
+    let stable = s.float(euler, "largest_stable");
+    let unstable = s.float(euler, "first_unstable");
+    assert!(
+        stable >= 0.005 && unstable == 2.0 * stable,
+        "{stable} {unstable}"
+    );
+    assert!(
+        s.rows[euler][s.col("failure")].contains("overlap")
+            || s.rows[euler][s.col("failure")].contains("move")
+    );
+    assert!(s.float(rkc, "largest_stable") >= 10.0 * stable);
+    assert!(s.int(euler, "cells") >= 60);
+}

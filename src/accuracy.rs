@@ -1,0 +1,469 @@
+//! The speed–accuracy comparison of the steppers (`colony accuracy`).
+//!
+//! For one scenario and seed, every run stops at the same `t/T`:
+//!
+//! 1. **Reference**: the reference method (default Heun, second order, at the
+//!    scenario's own step, the paper's 0.005). **Convergence check**: the
+//!    reference method again at twice its step. Heun's error at `dt` is a
+//!    third of the difference between the two (second order), so the
+//!    `reference-check` row of `accuracy.csv` bounds how exact the reference
+//!    is: errors of the ladder below that row's are not resolved.
+//! 2. **Seed band**: the reference method at further seeds. The spread
+//!    (sample standard deviation over seeds) of each observable at the end
+//!    is what the science cannot distinguish: a method whose error is below
+//!    it is as good as exact for that observable.
+//! 3. **Ladder**: every method over its step sizes (tolerances for the
+//!    adaptive method). A run that fails (the step guard of the scenario
+//!    trips, exit code 3 in a normal run) is recorded as unstable.
+//!
+//! Errors are measured on the last frame (every run writes a snapshot
+//! there): cells are matched by id (ids are structural, so the same cells
+//! exist in every run, up to divisions that fall between the step ends of
+//! two methods), `position_rms` is the RMS distance between matched cells'
+//! centres in `d`, `orientation_rms` the RMS of their axis-angle difference
+//! (nematic: wrapped into `(−π/2, π/2]`), and each observable's error is the
+//! absolute difference of its last value from the reference's.
+
+use crate::engine::InterruptFlag;
+use crate::progress::ProgressMode;
+use crate::run::{Overrides, RunError, RunOptions, run};
+use crate::scenario::{PluginRegistry, Scenario};
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// One run of the comparison: a method and its step or tolerance.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rung {
+    /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`).
+    pub method: String,
+    /// Fixed step, or an adaptive method's first step (time units).
+    pub dt: Option<f64>,
+    /// Tolerance of an adaptive method.
+    pub tolerance: Option<f64>,
+}
+
+impl Rung {
+    fn label(&self) -> String {
+        let mut s = self.method.clone();
+        if let Some(t) = self.tolerance {
+            let _ = write!(s, "_tol{t:e}");
+        } else if let Some(dt) = self.dt {
+            let _ = write!(s, "_dt{dt}");
+        }
+        s
+    }
+}
+
+/// The default ladder for a scenario whose own step is `dt0`.
+pub fn default_ladder(dt0: f64) -> Vec<Rung> {
+    let fixed = |m: &str, factors: &[f64]| {
+        factors
+            .iter()
+            .map(|f| Rung {
+                method: m.into(),
+                dt: Some(dt0 * f),
+                tolerance: None,
+            })
+            .collect::<Vec<_>>()
+    };
+    let mut out = fixed("euler", &[1.0, 2.0, 4.0, 8.0]);
+    out.extend(fixed("heun", &[2.0, 4.0, 8.0]));
+    out.extend(fixed("rkc", &[10.0, 40.0, 160.0, 640.0]));
+    out.extend([1e-3, 1e-4, 1e-5].iter().map(|&t| Rung {
+        method: "adaptive-heun".into(),
+        dt: Some(dt0),
+        tolerance: Some(t),
+    }));
+    out
+}
+
+/// What `colony accuracy` does.
+#[derive(Clone, Debug)]
+pub struct AccuracyOptions {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Replace an earlier comparison in `out`.
+    pub force: bool,
+    /// `t/T` at which every run stops and is compared.
+    pub until_time: f64,
+    /// The seed of the comparison; the band adds `seed + 1, …`.
+    pub seed: Option<u64>,
+    /// Seeds of the band, the comparison's own included (at least 2).
+    pub band_seeds: usize,
+    /// Reference method and step (`None`: Heun at the scenario's step).
+    pub reference: Option<Rung>,
+    /// The ladder (`None`: [`default_ladder`]).
+    pub ladder: Option<Vec<Rung>>,
+    /// Force-kernel threads of each run.
+    pub threads: usize,
+    /// Print a line per run on stderr.
+    pub verbose: bool,
+    /// Set to stop early (Ctrl-C).
+    pub interrupt: InterruptFlag,
+}
+
+/// The outcome of one run.
+#[derive(Clone, Debug)]
+pub struct RunResult {
+    /// What ran.
+    pub rung: Rung,
+    /// Its seed.
+    pub seed: u64,
+    /// `None` when it completed; the failure otherwise.
+    pub failure: Option<String>,
+    /// Wall seconds of the stepping loop.
+    pub wall: Duration,
+    /// Steps taken.
+    pub steps: u64,
+    /// Force evaluations (sum of `timing.csv`).
+    pub evaluations: u64,
+    /// Rejected trial steps.
+    pub rejected: u64,
+    /// Last frame: id → (x, y, theta).
+    pub cells: HashMap<u64, (f64, f64, f64)>,
+    /// Last row of `observables.csv`: the compared observables.
+    pub observables: BTreeMap<String, f64>,
+}
+
+/// Observables the comparison reports (columns of `observables.csv` whose
+/// names start with one of these).
+pub const COMPARED: [&str; 6] = [
+    "radial_order",
+    "heterozygosity",
+    "periphery_fraction",
+    "nematic_order",
+    "correlation_length",
+    "tracer_depth",
+];
+
+fn last_snapshot(dir: &Path) -> Option<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("snapshots"))
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+        .collect();
+    files.sort();
+    files.pop()
+}
+
+fn read_cells(path: &Path) -> Result<HashMap<u64, (f64, f64, f64)>, RunError> {
+    let err = |e: &dyn std::fmt::Display| RunError::Io(format!("{}: {e}", path.display()));
+    let mut r = csv::Reader::from_path(path).map_err(|e| err(&e))?;
+    let h = r.headers().map_err(|e| err(&e))?.clone();
+    let col = |c: &str| {
+        h.iter()
+            .position(|x| x == c)
+            .ok_or_else(|| err(&format!("no column {c}")))
+    };
+    let (ci, cx, cy, ct) = (col("id")?, col("x")?, col("y")?, col("theta")?);
+    let mut out = HashMap::new();
+    for rec in r.records() {
+        let rec = rec.map_err(|e| err(&e))?;
+        let f = |c: usize| rec[c].parse::<f64>().map_err(|e| err(&e));
+        out.insert(
+            rec[ci].parse::<u64>().map_err(|e| err(&e))?,
+            (f(cx)?, f(cy)?, f(ct)?),
+        );
+    }
+    Ok(out)
+}
+
+/// Sums of `timing.csv`'s `force_evaluations` and `rejected_steps`.
+fn timing_sums(path: &Path) -> (u64, u64) {
+    let Ok(mut r) = csv::Reader::from_path(path) else {
+        return (0, 0);
+    };
+    let Ok(h) = r.headers().cloned() else {
+        return (0, 0);
+    };
+    let col = |c: &str| h.iter().position(|x| x == c);
+    let (Some(ce), Some(cr)) = (col("force_evaluations"), col("rejected_steps")) else {
+        return (0, 0);
+    };
+    let (mut e, mut j) = (0, 0);
+    for rec in r.records().flatten() {
+        e += rec[ce].parse::<u64>().unwrap_or(0);
+        j += rec[cr].parse::<u64>().unwrap_or(0);
+    }
+    (e, j)
+}
+
+fn last_observables(path: &Path) -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    let Ok(mut r) = csv::Reader::from_path(path) else {
+        return out;
+    };
+    let Ok(h) = r.headers().cloned() else {
+        return out;
+    };
+    let Some(last) = r.records().flatten().last() else {
+        return out;
+    };
+    for (k, name) in h.iter().enumerate() {
+        if COMPARED.iter().any(|c| name.starts_with(c))
+            && let Ok(v) = last[k].parse::<f64>()
+        {
+            out.insert(name.to_string(), v);
+        }
+    }
+    out
+}
+
+/// Run `rung` at `seed` into `dir`.
+fn run_one(
+    path: &Path,
+    registry: &PluginRegistry,
+    rung: &Rung,
+    seed: Option<u64>,
+    dir: &Path,
+    opts: &AccuracyOptions,
+) -> Result<RunResult, RunError> {
+    let mut scenario = Scenario::load(path, registry)?;
+    Overrides {
+        seed,
+        until_cells: None,
+        until_time: Some(opts.until_time),
+        stepper: Some(rung.method.clone()),
+        dt: rung.dt,
+        tolerance: rung.tolerance,
+    }
+    .apply(&mut scenario)?;
+    scenario.resolve()?;
+    let seed = scenario.settings.seed;
+    let run_opts = RunOptions {
+        out: dir.to_path_buf(),
+        force: opts.force,
+        threads: opts.threads,
+        progress: ProgressMode::Quiet,
+        interrupt: opts.interrupt.clone(),
+    };
+    let (failure, wall, steps) = match run(&mut scenario, &run_opts) {
+        Ok(s) if s.interrupted => return Err(RunError::Input("interrupted".into())),
+        Ok(s) => (None, s.wall, s.steps),
+        Err(RunError::Simulation(m)) => (Some(m), Duration::ZERO, 0),
+        Err(e) => return Err(e),
+    };
+    let (evaluations, rejected) = timing_sums(&dir.join("timing.csv"));
+    let cells = match (&failure, last_snapshot(dir)) {
+        (None, Some(p)) => read_cells(&p)?,
+        _ => HashMap::new(),
+    };
+    let observables = if failure.is_none() {
+        last_observables(&dir.join("observables.csv"))
+    } else {
+        BTreeMap::new()
+    };
+    Ok(RunResult {
+        rung: rung.clone(),
+        seed,
+        failure,
+        wall,
+        steps,
+        evaluations,
+        rejected,
+        cells,
+        observables,
+    })
+}
+
+/// RMS position and orientation differences of the cells both runs have,
+/// and how many matched.
+pub fn trajectory_error(
+    a: &HashMap<u64, (f64, f64, f64)>,
+    b: &HashMap<u64, (f64, f64, f64)>,
+) -> (Option<f64>, Option<f64>, usize) {
+    let (mut p, mut o, mut n) = (0.0, 0.0, 0usize);
+    for (id, &(x, y, t)) in a {
+        if let Some(&(x2, y2, t2)) = b.get(id) {
+            p += (x - x2).powi(2) + (y - y2).powi(2);
+            let mut d = (t - t2).rem_euclid(std::f64::consts::PI);
+            if d > std::f64::consts::FRAC_PI_2 {
+                d -= std::f64::consts::PI;
+            }
+            o += d * d;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        (None, None, 0)
+    } else {
+        (Some((p / n as f64).sqrt()), Some((o / n as f64).sqrt()), n)
+    }
+}
+
+/// The outcome of the comparison.
+#[derive(Clone, Debug)]
+pub struct AccuracyReport {
+    /// The reference run.
+    pub reference: RunResult,
+    /// The convergence check (reference method at twice its step).
+    pub check: RunResult,
+    /// Band runs (other seeds).
+    pub band: Vec<RunResult>,
+    /// The ladder.
+    pub ladder: Vec<RunResult>,
+    /// Seed-to-seed spread of each observable: (mean, standard deviation, seeds).
+    pub spread: BTreeMap<String, (f64, f64, usize)>,
+}
+
+/// The physics width `d` of the scenario (to express errors in `d`).
+fn width_of(path: &Path, registry: &PluginRegistry) -> Result<f64, RunError> {
+    Ok(Scenario::load(path, registry)?.settings.physics.width)
+}
+
+/// Run the comparison for the scenario at `path` and write `accuracy.csv`
+/// and `band.csv` into `opts.out`.
+pub fn compare(
+    path: &Path,
+    registry: &PluginRegistry,
+    opts: &AccuracyOptions,
+) -> Result<AccuracyReport, RunError> {
+    if !(opts.until_time.is_finite() && opts.until_time > 0.0) {
+        return Err(RunError::Input(format!(
+            "accuracy: --until-time must be a finite number > 0 (got {})",
+            opts.until_time
+        )));
+    }
+    if opts.band_seeds < 2 {
+        return Err(RunError::Input(
+            "accuracy: --band-seeds must be at least 2 (a spread needs two seeds)".into(),
+        ));
+    }
+    crate::run::prepare_output_dir(&opts.out, opts.force)?;
+    let base = Scenario::load(path, registry)?;
+    let dt0 = base.settings.stepper.dt();
+    let seed0 = opts.seed.unwrap_or(base.settings.seed);
+    let d = width_of(path, registry)?;
+    let reference = opts.reference.clone().unwrap_or(Rung {
+        method: "heun".into(),
+        dt: Some(dt0),
+        tolerance: None,
+    });
+    let ladder = opts.ladder.clone().unwrap_or_else(|| default_ladder(dt0));
+    let runs = opts.out.join("runs");
+    let say = |m: &str| {
+        if opts.verbose {
+            eprintln!("colony accuracy: {m}");
+        }
+    };
+    let go = |rung: &Rung, seed: u64, tag: &str| -> Result<RunResult, RunError> {
+        let dir = runs.join(format!("{tag}{}_seed{seed}", rung.label()));
+        let r = run_one(path, registry, rung, Some(seed), &dir, opts)?;
+        say(&format!(
+            "{tag}{} seed {seed}: {} in {:.1} s, {} steps",
+            rung.label(),
+            r.failure.as_deref().map_or("done", |_| "FAILED"),
+            r.wall.as_secs_f64(),
+            r.steps
+        ));
+        Ok(r)
+    };
+    let reference_run = go(&reference, seed0, "reference_")?;
+    if let Some(f) = &reference_run.failure {
+        return Err(RunError::Simulation(format!(
+            "accuracy: the reference run ({}) failed: {f}",
+            reference.label()
+        )));
+    }
+    let check_rung = Rung {
+        dt: reference.dt.map(|dt| 2.0 * dt),
+        tolerance: reference.tolerance.map(|t| 4.0 * t),
+        ..reference.clone()
+    };
+    let check = go(&check_rung, seed0, "check_")?;
+    let mut band = Vec::new();
+    for k in 1..opts.band_seeds as u64 {
+        band.push(go(&reference, seed0 + k, "band_")?);
+    }
+    let mut ladder_runs = Vec::new();
+    for rung in &ladder {
+        ladder_runs.push(go(rung, seed0, "")?);
+    }
+    // Spread over seeds of each observable.
+    let mut spread = BTreeMap::new();
+    for name in reference_run.observables.keys() {
+        let vals: Vec<f64> = std::iter::once(&reference_run)
+            .chain(band.iter())
+            .filter_map(|r| r.observables.get(name).copied())
+            .collect();
+        if vals.len() >= 2 {
+            let n = vals.len() as f64;
+            let mean = vals.iter().sum::<f64>() / n;
+            let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            spread.insert(name.clone(), (mean, var.sqrt(), vals.len()));
+        }
+    }
+    let report = AccuracyReport {
+        reference: reference_run,
+        check,
+        band,
+        ladder: ladder_runs,
+        spread,
+    };
+    write_tables(&report, d, &opts.out)?;
+    Ok(report)
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.filter(|x| x.is_finite())
+        .map(|x| x.to_string())
+        .unwrap_or_default()
+}
+
+/// Write `accuracy.csv` and `band.csv`.
+fn write_tables(report: &AccuracyReport, d: f64, out: &Path) -> Result<(), RunError> {
+    let names: Vec<&String> = report.reference.observables.keys().collect();
+    let mut text = String::from(
+        "role,method,dt,tolerance,seed,stable,wall_s,force_evaluations,steps,rejected_steps,cells,matched_cells,position_rms,orientation_rms",
+    );
+    for n in &names {
+        let _ = write!(text, ",{n},{n}_error");
+    }
+    text.push('\n');
+    let reference = &report.reference;
+    let rows = std::iter::once(("reference", reference))
+        .chain(std::iter::once(("reference-check", &report.check)))
+        .chain(report.ladder.iter().map(|r| ("ladder", r)));
+    for (role, r) in rows {
+        let (pos, ori, matched) = trajectory_error(&r.cells, &reference.cells);
+        let stable = r.failure.is_none();
+        let _ = write!(
+            text,
+            "{role},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.rung.method,
+            fmt_opt(r.rung.dt),
+            fmt_opt(r.rung.tolerance),
+            r.seed,
+            u8::from(stable),
+            if stable {
+                r.wall.as_secs_f64().to_string()
+            } else {
+                String::new()
+            },
+            r.evaluations,
+            r.steps,
+            r.rejected,
+            r.cells.len(),
+            matched,
+            fmt_opt(pos.map(|p| p / d)),
+            fmt_opt(ori),
+        );
+        for n in &names {
+            let v = r.observables.get(*n).copied();
+            let e = v.map(|v| (v - reference.observables[*n]).abs());
+            let _ = write!(text, ",{},{}", fmt_opt(v), fmt_opt(e));
+        }
+        text.push('\n');
+    }
+    let path = out.join("accuracy.csv");
+    std::fs::write(&path, text).map_err(|e| RunError::Io(format!("{}: {e}", path.display())))?;
+    let mut text = String::from("observable,mean,spread,seeds\n");
+    for (n, (m, s, k)) in &report.spread {
+        let _ = writeln!(text, "{n},{m},{s},{k}");
+    }
+    let path = out.join("band.csv");
+    std::fs::write(&path, text).map_err(|e| RunError::Io(format!("{}: {e}", path.display())))?;
+    Ok(())
+}
