@@ -2,7 +2,9 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod chart;
 pub mod components;
+pub mod draw;
 pub mod engine;
 pub mod geometry;
 pub mod growth;
@@ -14,7 +16,9 @@ pub mod neighbours;
 pub mod output;
 pub mod params;
 pub mod placement;
+pub mod plot;
 pub mod progress;
+pub mod render;
 pub mod run;
 pub mod scenario;
 

@@ -60,7 +60,7 @@ struct Cli {
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
     /// Print nothing but errors.
-    #[arg(long, short)]
+    #[arg(long, short, global = true)]
     quiet: bool,
 }
 
@@ -84,6 +84,103 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
     },
+    /// Draw a snapshot of a finished run: every cell a capsule of its true
+    /// size, coloured by population or by a numeric snapshot column, with a
+    /// colour bar or legend, a scale bar in d, and t/T and N.
+    Render {
+        /// The run's output folder.
+        dir: PathBuf,
+        /// Frame index K of snapshots/frame_K.csv [default: the last snapshot].
+        #[arg(long, value_name = "K")]
+        frame: Option<u64>,
+        #[command(flatten)]
+        look: Look,
+        /// Picture file, .png or .svg [default: DIR/pictures/frame_KKKKK_<color-by>.png].
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
+    /// Draw the time-series plots of a run from its observables.csv, against
+    /// t/T: N (log axis), periphery fractions, radial order, heterozygosity,
+    /// nematic order, each when its columns exist.
+    Plot {
+        /// The run's output folder.
+        dir: PathBuf,
+        /// Folder for the plots [default: DIR/plots].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Formats to write.
+        #[arg(long, value_delimiter = ',', default_value = "png,svg", value_parser = ["png", "svg"])]
+        format: Vec<String>,
+    },
+    /// Draw every snapshot of a run as numbered PNGs in DIR/movie/<color-by>/
+    /// and, when ffmpeg is on the PATH, DIR/movie/<color-by>.mp4.
+    Movie {
+        /// The run's output folder.
+        dir: PathBuf,
+        #[command(flatten)]
+        look: Look,
+        /// Frames per second of the MP4.
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=240))]
+        fps: u32,
+        /// Draw every frame at the last frame's scale (the colony grows on
+        /// screen) instead of filling each frame.
+        #[arg(long)]
+        fixed_view: bool,
+    },
+}
+
+/// How a snapshot picture looks.
+#[derive(clap::Args, Debug)]
+struct Look {
+    /// Colour cells by `population` or a numeric snapshot column: s_r
+    /// (blue-red over [-1, 1]), h0 (over [0, 1]), peripheral (two colours),
+    /// or any other (over its range).
+    #[arg(long, value_name = "X", default_value = "population")]
+    color_by: String,
+    /// Width and height in pixels.
+    #[arg(long, value_name = "PX", default_value_t = colony::render::DEFAULT_SIZE, value_parser = clap::value_parser!(u32).range(16..=16384))]
+    size: u32,
+    /// Population colours, replacing the run's, e.g. A=#4f8fd0,B=#8c562d.
+    #[arg(long, value_name = "POP=#RRGGBB,...")]
+    colors: Option<String>,
+    /// Colour range LOW,HIGH of a numeric column.
+    #[arg(long, value_name = "LOW,HIGH", allow_hyphen_values = true)]
+    range: Option<String>,
+}
+
+impl Look {
+    fn options(&self) -> Result<colony::render::RenderOptions, RunError> {
+        let colors = match &self.colors {
+            Some(c) => colony::render::parse_colors(c)
+                .map_err(|e| RunError::Input(format!("--colors: {e}")))?,
+            None => Vec::new(),
+        };
+        let range = match &self.range {
+            Some(r) => {
+                let bad = || {
+                    RunError::Input(format!(
+                        "--range {r}: write LOW,HIGH with LOW < HIGH, e.g. -1,1"
+                    ))
+                };
+                let (lo, hi) = r.split_once(',').ok_or_else(bad)?;
+                let (lo, hi): (f64, f64) = (
+                    lo.trim().parse().map_err(|_| bad())?,
+                    hi.trim().parse().map_err(|_| bad())?,
+                );
+                if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                    return Err(bad());
+                }
+                Some((lo, hi))
+            }
+            None => None,
+        };
+        Ok(colony::render::RenderOptions {
+            color_by: colony::render::ColorBy::parse(&self.color_by),
+            size: self.size,
+            colors,
+            range,
+        })
+    }
 }
 
 fn main() -> ExitCode {
@@ -113,6 +210,41 @@ fn main() -> ExitCode {
             min_steps,
             min_seconds,
         }) => bench(cells, threads, *min_steps, *min_seconds),
+        Some(Command::Render {
+            dir,
+            frame,
+            look,
+            out,
+        }) => look.options().and_then(|o| {
+            let path = colony::render::render_command(dir, *frame, out.as_deref(), &o)?;
+            if !cli.quiet {
+                eprintln!("colony: wrote {}", path.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }),
+        Some(Command::Plot { dir, out, format }) => plot(dir, out.as_deref(), format, cli.quiet),
+        Some(Command::Movie {
+            dir,
+            look,
+            fps,
+            fixed_view,
+        }) => look.options().and_then(|o| {
+            let m = colony::render::movie_command(dir, &o, *fps, *fixed_view)?;
+            if !cli.quiet {
+                eprintln!(
+                    "colony: wrote {} frames into {}",
+                    m.frames,
+                    m.frames_dir.display()
+                );
+                if let Some(mp4) = &m.mp4 {
+                    eprintln!("colony: wrote {}", mp4.display());
+                }
+            }
+            if let Some(note) = &m.note {
+                eprintln!("colony: {note}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }),
         None => execute(&cli),
     };
     match result {
@@ -146,6 +278,28 @@ fn bench(
         for &t in threads {
             let row = colony::bench::time_steps(cells, t, min_steps, min_seconds)?;
             println!("{}", row.csv());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn plot(
+    dir: &std::path::Path,
+    out: Option<&std::path::Path>,
+    format: &[String],
+    quiet: bool,
+) -> Result<ExitCode, RunError> {
+    let formats: Vec<colony::draw::Format> = format
+        .iter()
+        .map(|f| match f.as_str() {
+            "svg" => colony::draw::Format::Svg,
+            _ => colony::draw::Format::Png,
+        })
+        .collect();
+    let files = colony::plot::plot_run(dir, out, &formats)?;
+    if !quiet {
+        for f in files {
+            eprintln!("colony: wrote {}", f.display());
         }
     }
     Ok(ExitCode::SUCCESS)
@@ -194,6 +348,20 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         interrupt,
     };
     let summary = run(&mut scenario, &opts)?;
+    if scenario.settings.output.plots {
+        let files = colony::plot::plot_run(
+            &summary.out,
+            None,
+            &[colony::draw::Format::Png, colony::draw::Format::Svg],
+        )?;
+        if !cli.quiet {
+            eprintln!(
+                "colony: wrote {} plots into {}",
+                files.len(),
+                summary.out.join("plots").display()
+            );
+        }
+    }
     if !cli.quiet {
         let secs = summary.wall.as_secs_f64();
         eprintln!(

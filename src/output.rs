@@ -253,6 +253,7 @@ pub fn write_frame_files(
     populations: Res<Populations>,
     mut births: ResMut<Births>,
     cells: SnapshotQuery,
+    pictures: Option<Res<crate::render::AutoPictures>>,
 ) {
     let Some(mut out) = out else {
         births.0.clear();
@@ -279,6 +280,13 @@ pub fn write_frame_files(
         out.lineage.flush()?;
         if frame.snapshot {
             write_snapshot(&out.snapshot_path(frame.index), &cells, &populations)?;
+            if let Some(p) = &pictures {
+                let t = record.columns.iter().find_map(|(n, v)| match v {
+                    Value::Float(t) if n == "t_over_T" => Some(*t),
+                    _ => None,
+                });
+                crate::render::write_auto_pictures(p, &out.dir, frame.index, t)?;
+            }
         }
         Ok(())
     })();

@@ -176,7 +176,9 @@ pub fn prepare_output_dir(dir: &Path, force: bool) -> Result<(), RunError> {
             for f in ["observables.csv", "timing.csv", "lineage.csv", "run.ron"] {
                 let _ = std::fs::remove_file(dir.join(f));
             }
-            let _ = std::fs::remove_dir_all(dir.join("snapshots"));
+            for sub in ["snapshots", "pictures", "plots", "movie"] {
+                let _ = std::fs::remove_dir_all(dir.join(sub));
+            }
         }
     }
     std::fs::create_dir_all(dir)
@@ -357,6 +359,14 @@ pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, Run
     let world = app.world_mut();
     world.insert_resource(output);
     world.insert_resource(opts.interrupt.clone());
+    if let Some(spec) = &scenario.settings.output.pictures {
+        let run =
+            crate::render::RunInfo::from_settings(&scenario.settings).map_err(RunError::Input)?;
+        world.insert_resource(crate::render::AutoPictures {
+            spec: spec.clone(),
+            run,
+        });
+    }
     write_frame(world, false);
     write_timing_row(world);
 

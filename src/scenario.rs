@@ -217,7 +217,7 @@ impl Default for StopSpec {
 }
 
 /// What is written and how often.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OutputSpec {
     /// Time between rows of `observables.csv`, in units of `T` (default 0.1).
@@ -225,6 +225,12 @@ pub struct OutputSpec {
     /// Time between snapshots, in units of `T`, a multiple of `frame_interval`
     /// (default 1.0); `None`: only the last frame. The last frame always has one.
     pub snapshot_interval: Option<f64>,
+    /// Pictures drawn at every snapshot into `pictures/` (default `None`:
+    /// none; `pictures: ()` draws the population picture, 1600 px).
+    pub pictures: Option<crate::render::PictureSpec>,
+    /// Write the time-series plots into `plots/` at the end of the run
+    /// (default `false`; `colony plot DIR` draws them later).
+    pub plots: bool,
 }
 
 impl Default for OutputSpec {
@@ -232,6 +238,8 @@ impl Default for OutputSpec {
         Self {
             frame_interval: 0.1,
             snapshot_interval: Some(1.0),
+            pictures: None,
+            plots: false,
         }
     }
 }
@@ -541,6 +549,9 @@ impl ScenarioSettings {
                 ),
                 si,
             )?;
+        }
+        if let Some(p) = &o.pictures {
+            p.validate(&self.populations)?;
         }
         Ok(())
     }
