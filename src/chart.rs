@@ -646,6 +646,20 @@ impl Chart {
                 Anchor::End,
             );
         }
+        for t in minor_ticks(self.x.scale, xr, &x_ticks) {
+            let px = map.px(t);
+            axes.stroke(
+                PathData::polyline(&[(px, plot.1 + plot.3), (px, plot.1 + plot.3 + 0.2 * font)]),
+                Stroke::solid(ink, 0.8),
+            );
+        }
+        for t in minor_ticks(self.y.scale, yr, &y_ticks) {
+            let py = map.py(t);
+            axes.stroke(
+                PathData::polyline(&[(plot.0 - 0.2 * font, py), (plot.0, py)]),
+                Stroke::solid(ink, 0.8),
+            );
+        }
         if !self.x.label.is_empty() {
             axes.text(
                 plot.0 + plot.2 / 2.0,
@@ -778,6 +792,23 @@ fn clamp_log(scale: Scale, v: f64, r: (f64, f64)) -> f64 {
             }
         }
     }
+}
+
+/// Unlabelled minor ticks of a log axis: 2–9 × 10^k inside `r`, when the
+/// labelled ticks are decades of at most five.
+fn minor_ticks(scale: Scale, r: (f64, f64), major: &[f64]) -> Vec<f64> {
+    let decades = major.len() >= 2
+        && major
+            .windows(2)
+            .all(|w| ((w[1] / w[0]).log10() - 1.0).abs() < 1e-9);
+    if scale != Scale::Log || !decades || major.len() > 5 {
+        return Vec::new();
+    }
+    let (e0, e1) = (r.0.log10().floor() as i32, r.1.log10().ceil() as i32);
+    (e0..=e1)
+        .flat_map(|e| (2..=9).map(move |m| m as f64 * 10f64.powi(e)))
+        .filter(|&v| v >= r.0 && v <= r.1)
+        .collect()
 }
 
 fn ticks(scale: Scale, r: (f64, f64)) -> Vec<f64> {

@@ -747,7 +747,7 @@ pub fn frame_drawing(
                 crate::draw::PathData::rect(kx, ky, bw, bh),
                 Stroke::solid(ink, 1.0),
             );
-            for t in nice_ticks(lo, hi, 5) {
+            for t in nice_ticks(lo, hi, 6) {
                 let ty = ky + bh * (1.0 - ((t - lo) / (hi - lo)) as f32);
                 keyl.stroke(
                     crate::draw::PathData::polyline(&[(kx + bw, ty), (kx + bw + 0.3 * f, ty)]),
