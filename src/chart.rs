@@ -149,6 +149,18 @@ impl Series {
         self.dashed = true;
         self
     }
+
+    /// Line width in pixels.
+    pub fn with_width(mut self, width: f32) -> Self {
+        self.width = width;
+        self
+    }
+
+    /// Markers only, no line.
+    pub fn without_line(mut self) -> Self {
+        self.line = false;
+        self
+    }
 }
 
 /// A horizontal shaded band from `lo` to `hi` on the y axis (e.g. an
@@ -423,6 +435,12 @@ impl Chart {
             hi,
             color: None,
         });
+        self
+    }
+
+    /// Add a band with its own colour (or other settings).
+    pub fn add_band(mut self, band: Band) -> Self {
+        self.bands.push(band);
         self
     }
 

@@ -718,7 +718,7 @@ fn svg_item(s: &mut String, item: &Item) {
             };
             let _ = writeln!(
                 s,
-                r#"<text x="{}" y="{}" font-family="{SVG_FONT_FAMILY}" font-size="{}" text-anchor="{anchor}" {}{rot}>{}</text>"#,
+                r#"<text x="{}" y="{}" font-family="{SVG_FONT_FAMILY}" font-size="{}" text-anchor="{anchor}" xml:space="preserve" {}{rot}>{}</text>"#,
                 num(t.x),
                 num(t.y),
                 num(t.size),
