@@ -739,7 +739,7 @@ pub fn frame_drawing(
                 let t0 = s as f32 / slices as f32;
                 let y0 = ky + bh * (1.0 - t0 - 1.0 / slices as f32);
                 keyl.fill(
-                    crate::draw::PathData::rect(kx, y0, bw, bh / slices as f32 + 0.5),
+                    crate::draw::PathData::rect(kx, y0, bw, bh / slices as f32 + 1.5),
                     map.sample((s as f64 + 0.5) / slices as f64),
                 );
             }
