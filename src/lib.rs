@@ -3,8 +3,10 @@
 
 pub mod accuracy;
 pub mod bench;
+pub mod chart;
 pub mod components;
 pub mod correlation;
+pub mod draw;
 pub mod engine;
 pub mod geometry;
 pub mod growth;
@@ -19,7 +21,9 @@ pub mod output;
 pub mod params;
 pub mod periphery;
 pub mod placement;
+pub mod plot;
 pub mod progress;
+pub mod render;
 pub mod run;
 pub mod scenario;
 pub mod stability;

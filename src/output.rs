@@ -288,6 +288,7 @@ pub fn write_frame_files(
     extra: Res<CellColumns>,
     tables: Res<FrameTables>,
     packed: Res<FrameCells>,
+    pictures: Option<Res<crate::render::AutoPictures>>,
 ) {
     let Some(mut out) = out else {
         births.0.clear();
@@ -320,6 +321,13 @@ pub fn write_frame_files(
                 &extra,
                 &packed,
             )?;
+            if let Some(p) = &pictures {
+                let t = record.columns.iter().find_map(|(n, v)| match v {
+                    Value::Float(t) if n == "t_over_T" => Some(*t),
+                    _ => None,
+                });
+                crate::render::write_auto_pictures(p, &out.dir, frame.index, t)?;
+            }
         }
         for (folder, text) in &tables.tables {
             let dir = out.dir.join(folder);

@@ -2,3 +2,4 @@ mod cli;
 mod engine;
 mod measure;
 mod plugins;
+mod render;
