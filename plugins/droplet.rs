@@ -7,7 +7,12 @@
 //! The disk's area is `Σ_X N_X d L_X / 2` (the paper's `50 d (L_A+L_B)/4` for
 //! 25 + 25 cells, read as an area: we use the radius of a disk of that
 //! area). Pre-growth lengthens every cell by `L_X · growth_per_step` per
-//! relaxation step (the authors' `L_X/5000`), about 2,500 steps.
+//! relaxation step (the authors' `L_X/5000`), about 2,500 steps. Then
+//! `settle_steps` (2000) more relaxation steps without growth leave the
+//! droplet relaxed at `t = 0` (pre-growth is 5,000 times faster than real
+//! growth, so it ends compressed: without settling, the first steps of a
+//! run move cells by up to 0.16 d per step at `dt = 0.8`, and a large-step
+//! method trips the per-step move guard before it has begun).
 //!
 //! A relaxation step is a forward-Euler step of `pregrowth_dt` whose moves
 //! are capped at `max_displacement` (in `d`) per rod: the randomly placed
@@ -40,6 +45,10 @@ pub struct Droplet {
     pub pregrowth_dt: f64,
     /// Largest move of any point of a rod per relaxation step, in `d` (default 0.05).
     pub max_displacement: f64,
+    /// Relaxation steps without growth after pre-growth (default 2000, 10
+    /// time units, several relaxation times of the contacts), so that `t = 0`
+    /// is a relaxed droplet; 0 is the paper's procedure to the letter.
+    pub settle_steps: usize,
 }
 
 impl Default for Droplet {
@@ -52,6 +61,7 @@ impl Default for Droplet {
             growth_per_step: 1.0 / 5000.0,
             pregrowth_dt: 0.005,
             max_displacement: 0.05,
+            settle_steps: 2000,
         }
     }
 }
@@ -167,7 +177,9 @@ impl ScenarioPlugin for Droplet {
             .values()
             .map(|&(target, per)| ((target - self.initial_length) / per).ceil() as usize + 1)
             .max()
-            .unwrap_or(0);
+            .unwrap_or(0)
+            + self.settle_steps;
+        let mut settle_left = self.settle_steps;
         relax_while_growing(
             world,
             Relaxation {
@@ -184,7 +196,12 @@ impl ScenarioPlugin for Droplet {
                         growing = true;
                     }
                 }
-                growing
+                if growing {
+                    return true;
+                }
+                // Grown: settle, then stop.
+                settle_left = settle_left.saturating_sub(1);
+                settle_left > 0
             },
             max_steps,
         )?;
