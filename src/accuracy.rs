@@ -403,7 +403,102 @@ pub fn compare(
         spread,
     };
     write_tables(&report, d, &opts.out)?;
+    write_charts(&report, d, &opts.out)?;
     Ok(report)
+}
+
+/// The observables charted against cost, when the runs measured them.
+pub const CHARTED: [&str; 6] = [
+    "radial_order",
+    "heterozygosity_balanced",
+    "periphery_fraction_A",
+    "periphery_fraction_B",
+    "nematic_order",
+    "correlation_length",
+];
+
+/// `accuracy.png`/`.svg` (trajectory error against wall time) and
+/// `accuracy_<observable>.png`/`.svg` (each observable's error, with its
+/// seed-to-seed spread as a band).
+fn write_charts(report: &AccuracyReport, d: f64, out: &Path) -> Result<(), RunError> {
+    use crate::chart::{Chart, Marker, Scale, Series};
+    let mut methods: Vec<&str> = Vec::new();
+    for r in &report.ladder {
+        if !methods.contains(&r.rung.method.as_str()) {
+            methods.push(&r.rung.method);
+        }
+    }
+    let save = |chart: &Chart, stem: &str| -> Result<(), RunError> {
+        for ext in ["png", "svg"] {
+            let path = out.join(format!("{stem}.{ext}"));
+            chart
+                .save(&path)
+                .map_err(|e| RunError::Io(format!("{}: {e}", path.display())))?;
+        }
+        Ok(())
+    };
+    let points = |method: &str, y: &dyn Fn(&RunResult) -> Option<f64>| -> Vec<(f64, f64)> {
+        let mut pts: Vec<(f64, f64)> = report
+            .ladder
+            .iter()
+            .filter(|r| r.rung.method == method && r.failure.is_none())
+            .filter_map(|r| y(r).map(|v| (r.wall.as_secs_f64(), v)))
+            .collect();
+        pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        pts
+    };
+    let (check, _, _) = trajectory_error(&report.check.cells, &report.reference.cells);
+    let mut chart = Chart::new("Trajectory error against cost")
+        .x_axis("wall seconds", Scale::Log)
+        .y_axis("RMS position error at the end (d)", Scale::Log);
+    for (k, m) in methods.iter().enumerate() {
+        let pts = points(m, &|r| {
+            trajectory_error(&r.cells, &report.reference.cells)
+                .0
+                .map(|p| p / d)
+        });
+        chart = chart.series(Series::line(*m, pts).with_marker(Marker::ALL[k % Marker::ALL.len()]));
+    }
+    if let Some(c) = check.map(|c| c / d).filter(|c| *c > 0.0) {
+        chart = chart.band("below the reference check (not resolved)", c * 1e-3, c);
+    }
+    save(&chart, "accuracy")?;
+    for name in CHARTED {
+        let Some(&(_, spread, seeds)) = report.spread.get(name) else {
+            continue;
+        };
+        if spread <= 0.0 {
+            continue;
+        }
+        // Errors of exactly 0 (a discrete observable that came out the same)
+        // cannot sit on a log axis: they are drawn at the floor.
+        let floor = spread * 1e-4;
+        let reference = report.reference.observables.get(name).copied();
+        let mut chart = Chart::new(format!("{name}: error against cost"))
+            .x_axis("wall seconds", Scale::Log)
+            .y_axis(
+                format!(
+                    "|error| at the end (0 drawn at {})",
+                    crate::chart::format_tick(floor)
+                ),
+                Scale::Log,
+            )
+            .band(
+                format!("seed-to-seed spread ({seeds} seeds)"),
+                floor,
+                spread,
+            );
+        for (k, m) in methods.iter().enumerate() {
+            let pts = points(m, &|r| {
+                let v = r.observables.get(name)?;
+                Some((v - reference?).abs().max(floor))
+            });
+            chart =
+                chart.series(Series::line(*m, pts).with_marker(Marker::ALL[k % Marker::ALL.len()]));
+        }
+        save(&chart, &format!("accuracy_{name}"))?;
+    }
+    Ok(())
 }
 
 fn fmt_opt(v: Option<f64>) -> String {

@@ -53,7 +53,9 @@ pub struct StabilityRow {
     pub method: String,
     /// Aspect ratio.
     pub aspect_ratio: f64,
-    /// Cells at the probe's start.
+    /// The requested colony size.
+    pub size: usize,
+    /// Cells at the probe's start (the first snapshot with at least `size`).
     pub cells: usize,
     /// Largest stable step (tolerance for the adaptive method) on the ladder.
     pub largest_stable: Option<f64>,
@@ -184,6 +186,7 @@ pub fn probe(
                 let mut row = StabilityRow {
                     method: method.clone(),
                     aspect_ratio: a,
+                    size,
                     cells,
                     largest_stable: None,
                     first_unstable: None,
@@ -237,7 +240,7 @@ pub fn probe(
         }
     }
     let mut text =
-        String::from("method,aspect_ratio,cells,largest_stable,first_unstable,failure\n");
+        String::from("method,aspect_ratio,size,cells,largest_stable,first_unstable,failure\n");
     for r in &rows {
         let f = |v: Option<f64>| v.map(|x| x.to_string()).unwrap_or_default();
         let failure = r
@@ -248,9 +251,10 @@ pub fn probe(
             .replace(',', ";");
         let _ = writeln!(
             text,
-            "{},{},{},{},{},{failure}",
+            "{},{},{},{},{},{},{failure}",
             r.method,
             r.aspect_ratio,
+            r.size,
             r.cells,
             f(r.largest_stable),
             f(r.first_unstable)
@@ -258,5 +262,77 @@ pub fn probe(
     }
     let path = opts.out.join("stability.csv");
     std::fs::write(&path, text).map_err(|e| io(&path, e))?;
+    write_charts(&rows, opts)?;
     Ok(rows)
+}
+
+/// `stability.png`/`.svg`: largest stable step against aspect ratio, a line
+/// per method and size; `stability_adaptive.png`/`.svg` for the tolerance.
+fn write_charts(rows: &[StabilityRow], opts: &StabilityOptions) -> Result<(), RunError> {
+    use crate::chart::{Chart, Marker, PALETTE, Scale, Series};
+    let mut sizes: Vec<usize> = opts.sizes.clone();
+    sizes.sort_unstable();
+    let chart_for = |methods: &[&String], title: &str, y: &str| {
+        let mut chart = Chart::new(title)
+            .x_axis("aspect ratio", Scale::Linear)
+            .y_axis(y, Scale::Log);
+        for (k, m) in methods.iter().enumerate() {
+            for (j, &size) in sizes.iter().enumerate() {
+                let mut pts: Vec<(f64, f64)> = rows
+                    .iter()
+                    .filter(|r| &r.method == *m && r.size == size)
+                    .filter_map(|r| r.largest_stable.map(|v| (r.aspect_ratio, v)))
+                    .collect();
+                pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let mut s = Series::line(format!("{m}, {size} cells"), pts)
+                    .with_marker(Marker::ALL[j % Marker::ALL.len()])
+                    .with_color(PALETTE[k % PALETTE.len()]);
+                if j > 0 {
+                    s = s.dashed();
+                }
+                chart = chart.series(s);
+            }
+        }
+        chart
+    };
+    let save = |chart: &Chart, stem: &str| -> Result<(), RunError> {
+        for ext in ["png", "svg"] {
+            let path = opts.out.join(format!("{stem}.{ext}"));
+            chart
+                .save(&path)
+                .map_err(|e| RunError::Io(format!("{}: {e}", path.display())))?;
+        }
+        Ok(())
+    };
+    let fixed: Vec<&String> = opts
+        .methods
+        .iter()
+        .filter(|m| *m != "adaptive-heun")
+        .collect();
+    if !fixed.is_empty() {
+        save(
+            &chart_for(
+                &fixed,
+                "Largest stable step",
+                "dt (time units; the paper's is 0.005)",
+            ),
+            "stability",
+        )?;
+    }
+    let adaptive: Vec<&String> = opts
+        .methods
+        .iter()
+        .filter(|m| *m == "adaptive-heun")
+        .collect();
+    if !adaptive.is_empty() {
+        save(
+            &chart_for(
+                &adaptive,
+                "Loosest tolerance that completes",
+                "tolerance (d per step)",
+            ),
+            "stability_adaptive",
+        )?;
+    }
+    Ok(())
 }

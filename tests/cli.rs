@@ -1246,6 +1246,26 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
             .iter()
             .any(|r| r[0] == "radial_order" && r[3] == "2")
     );
+    // The charts: error against cost, and each observable against its band.
+    for stem in [
+        "accuracy",
+        "accuracy_radial_order",
+        "accuracy_heterozygosity_balanced",
+    ] {
+        assert_chart(&out, stem, &["euler", "rkc"]);
+    }
+}
+
+/// `DIR/STEM.png` is a PNG and `DIR/STEM.svg` parses and names every one of `names`.
+fn assert_chart(dir: &Path, stem: &str, names: &[&str]) {
+    let png = std::fs::read(dir.join(format!("{stem}.png"))).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{stem}.png");
+    let svg = read(&dir.join(format!("{stem}.svg")));
+    let doc = roxmltree::Document::parse(&svg).unwrap_or_else(|e| panic!("{stem}.svg: {e}"));
+    let text: String = doc.descendants().filter_map(|n| n.text()).collect();
+    for n in names {
+        assert!(text.contains(n), "{stem}.svg does not name {n}");
+    }
 }
 
 #[test]
@@ -1283,4 +1303,5 @@ fn stability_finds_where_euler_breaks_down_and_rkc_does_not() {
     );
     assert!(s.float(rkc, "largest_stable") >= 10.0 * stable);
     assert!(s.int(euler, "cells") >= 60);
+    assert_chart(&out, "stability", &["euler, 60 cells", "rkc, 60 cells"]);
 }
