@@ -582,7 +582,17 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
         verbose: !a.quiet,
         interrupt,
     };
-    compare(a.scenario, &registry, &opts)?;
+    let interrupted = opts.interrupt.0.clone();
+    match compare(a.scenario, &registry, &opts) {
+        Err(_) if interrupted.load(Ordering::SeqCst) => {
+            eprintln!(
+                "colony accuracy: interrupted; the finished runs are in {}",
+                out.join("runs").display()
+            );
+            return Ok(ExitCode::from(130));
+        }
+        r => r?,
+    };
     if !a.quiet {
         eprintln!("colony accuracy: output in {}", out.display());
     }
