@@ -499,9 +499,13 @@ impl Chart {
         let ink = Rgba::rgb(0x20, 0x20, 0x20);
         let x_ticks = ticks(self.x.scale, xr);
         let y_ticks = ticks(self.y.scale, yr);
-        let y_label_w = y_ticks
+        let (x_labels, y_labels) = (
+            tick_labels(self.x.scale, &x_ticks),
+            tick_labels(self.y.scale, &y_ticks),
+        );
+        let y_label_w = y_labels
             .iter()
-            .map(|&t| crate::draw::text_width(&format_tick(t), tick_font))
+            .map(|t| crate::draw::text_width(t, tick_font))
             .fold(0.0, f32::max);
         let legend: Vec<(String, LegendMark)> = self
             .bands
@@ -634,7 +638,7 @@ impl Chart {
             PathData::rect(plot.0, plot.1, plot.2, plot.3),
             Stroke::solid(ink, 1.2),
         );
-        for &t in &x_ticks {
+        for (&t, label) in x_ticks.iter().zip(&x_labels) {
             let px = map.px(t);
             axes.stroke(
                 PathData::polyline(&[(px, plot.1 + plot.3), (px, plot.1 + plot.3 + 0.35 * font)]),
@@ -643,13 +647,13 @@ impl Chart {
             axes.text(
                 px,
                 plot.1 + plot.3 + 0.5 * font + tick_font,
-                format_tick(t),
+                label.clone(),
                 tick_font,
                 ink,
                 Anchor::Middle,
             );
         }
-        for &t in &y_ticks {
+        for (&t, label) in y_ticks.iter().zip(&y_labels) {
             let py = map.py(t);
             axes.stroke(
                 PathData::polyline(&[(plot.0 - 0.35 * font, py), (plot.0, py)]),
@@ -658,7 +662,7 @@ impl Chart {
             axes.text(
                 plot.0 - 0.5 * font,
                 py + 0.35 * tick_font,
-                format_tick(t),
+                label.clone(),
                 tick_font,
                 ink,
                 Anchor::End,
@@ -826,6 +830,33 @@ fn minor_ticks(scale: Scale, r: (f64, f64), major: &[f64]) -> Vec<f64> {
     (e0..=e1)
         .flat_map(|e| (2..=9).map(move |m| m as f64 * 10f64.powi(e)))
         .filter(|&v| v >= r.0 && v <= r.1)
+        .collect()
+}
+
+/// Tick labels: on a log axis whose ticks are three or more decades, all as
+/// powers of ten (10³, 10⁴, …) so they read alike; otherwise [`format_tick`].
+fn tick_labels(scale: Scale, ticks: &[f64]) -> Vec<String> {
+    let decades = ticks.len() >= 3
+        && ticks.iter().all(|t| {
+            let e = t.log10();
+            (e - e.round()).abs() < 1e-9
+        });
+    ticks
+        .iter()
+        .map(|&t| {
+            if scale == Scale::Log && decades {
+                let e = t.log10().round() as i32;
+                if e == 0 {
+                    "1".to_string()
+                } else if e == 1 {
+                    "10".to_string()
+                } else {
+                    format!("10{}", superscript(e))
+                }
+            } else {
+                format_tick(t)
+            }
+        })
         .collect()
 }
 

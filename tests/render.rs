@@ -393,3 +393,65 @@ fn a_bad_pictures_field_is_refused_with_its_name() {
         stderr(&o)
     );
 }
+
+#[test]
+fn an_error_against_cost_chart_has_its_series_band_and_legend() {
+    use colony::chart::{Band, Chart, Marker, Scale, Series};
+    let cost = [1e3, 1e4, 1e5, 1e6];
+    let chart = Chart::new("Error against cost")
+        .x_axis("force evaluations", Scale::Log)
+        .y_axis("error", Scale::Log)
+        .series(
+            Series::line("euler", cost.iter().map(|&c| (c, 10.0 / c)).collect())
+                .with_marker(Marker::Circle),
+        )
+        .series(
+            Series::line("rkc", cost.iter().map(|&c| (c, 1e3 / (c * c))).collect())
+                .with_marker(Marker::Square)
+                .dashed(),
+        )
+        .add_band(Band {
+            label: "seed-to-seed spread".into(),
+            lo: 1e-4,
+            hi: 1e-3,
+            color: Some(Rgba::rgb(0, 128, 0)),
+        });
+    let drawing = chart.to_drawing().unwrap();
+    let svg = drawing.to_svg();
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let group = |id: &str| {
+        doc.descendants()
+            .find(|n| n.attribute("id") == Some(id))
+            .unwrap_or_else(|| panic!("no group {id}"))
+    };
+    // One band, two lines plus 4 + 4 markers.
+    assert_eq!(
+        group("bands").children().filter(|n| n.is_element()).count(),
+        1
+    );
+    assert_eq!(
+        group("series")
+            .children()
+            .filter(|n| n.is_element())
+            .count(),
+        2 + 8
+    );
+    let legend: Vec<&str> = group("legend")
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text())
+        .collect();
+    assert_eq!(legend, ["seed-to-seed spread", "euler", "rkc"]);
+    // Decade ticks on both log axes.
+    let labels: Vec<&str> = group("axes")
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text())
+        .collect();
+    for t in ["10³", "10⁵", "10⁶", "10⁻⁴"] {
+        assert!(labels.contains(&t), "{t} missing from {labels:?}");
+    }
+    // The PNG has the chart's size.
+    let img = decode(&drawing.to_png().unwrap());
+    assert_eq!((img.0, img.1), (900, 560));
+}
