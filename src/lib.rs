@@ -1,26 +1,32 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod accuracy;
 pub mod bench;
 pub mod chart;
 pub mod components;
+pub mod correlation;
 pub mod draw;
 pub mod engine;
 pub mod geometry;
 pub mod growth;
 pub mod integrate;
+pub mod lineage;
 pub mod measure;
 pub mod mechanics;
 pub mod neighbour_list;
 pub mod neighbours;
+pub mod nematic;
 pub mod output;
 pub mod params;
+pub mod periphery;
 pub mod placement;
 pub mod plot;
 pub mod progress;
 pub mod render;
 pub mod run;
 pub mod scenario;
+pub mod stability;
 
 /// Scenario plugins. They live in the top-level `plugins/` folder so that the
 /// engine (everything else in this crate) visibly does not depend on them:

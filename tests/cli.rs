@@ -282,8 +282,8 @@ fn smoke_run_writes_every_output_file() {
         let s = Csv::read(&out.join("snapshots").join(name));
         assert_eq!(
             s.header.join(","),
-            "id,parent,population,x,y,theta,length,growth_rate",
-            "{name}"
+            "id,parent,population,x,y,theta,length,growth_rate,s_r,h0",
+            "{name}: the base columns, then the default measurements' per-cell columns"
         );
         assert_eq!(s.rows.len() as u64, expected_n, "{name}: one row per cell");
         let n_a = s.rows.iter().filter(|r| r[2] == "A").count() as u64;
@@ -909,4 +909,378 @@ fn progress_to_a_pipe_is_plain_lines_without_escape_codes() {
     let o = run_smoke(&dir.path().join("quiet"), &[]);
     assert_success(&o, "quiet smoke");
     assert!(o.stderr.is_empty(), "{}", stderr(&o));
+}
+
+// ----------------------------------------------------------------- measurement selection
+
+/// `scenarios/smoke.ron` with `measurements` set to `spec`, run into a temp dir.
+fn run_smoke_measuring(spec: &str) -> (Output, tempfile::TempDir) {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron")).replace(
+        "    plugins: [",
+        &format!("    measurements: {spec},\n    plugins: ["),
+    );
+    let path = tmp.path().join("measuring.ron");
+    std::fs::write(&path, text).unwrap();
+    let o = colony([
+        OsStr::new("--scenario"),
+        path.as_os_str(),
+        OsStr::new("--out"),
+        tmp.path().join("out").as_os_str(),
+        OsStr::new("-q"),
+    ]);
+    (o, tmp)
+}
+
+#[test]
+fn a_scenario_measures_only_what_it_lists() {
+    // Nothing listed: the core columns only, no per-cell columns, no tables.
+    let (o, tmp) = run_smoke_measuring("()");
+    assert_success(&o, "measurements: ()");
+    let out = tmp.path().join("out");
+    let obs = Csv::read(&out.join("observables.csv"));
+    assert_eq!(
+        obs.header.join(","),
+        "frame,step,t_over_T,n_cells,n_A,n_B,area,com_x,com_y,radius,contacts,max_overlap,mean_overlap,dt"
+    );
+    for (name, _) in snapshots(&out) {
+        let s = Csv::read(&out.join("snapshots").join(name));
+        assert_eq!(
+            s.header.join(","),
+            "id,parent,population,x,y,theta,length,growth_rate"
+        );
+    }
+    let folders: BTreeSet<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(folders, BTreeSet::from(["snapshots".to_string()]));
+
+    // Periphery every frame, nematic every second frame, correlation at the end.
+    let (o, tmp) = run_smoke_measuring(
+        "(periphery: (extra_widths: [10]), nematic: (at: Every(2)), correlation: (at: Last))",
+    );
+    assert_success(&o, "periphery + nematic + correlation");
+    let out = tmp.path().join("out");
+    let obs = Csv::read(&out.join("observables.csv"));
+    for c in [
+        "periphery_fraction_A",
+        "periphery_fraction_B_w10",
+        "nematic_order",
+        "correlation_length",
+    ] {
+        obs.col(c);
+    }
+    for c in ["radial_order", "heterozygosity", "tracer_depth"] {
+        assert!(!obs.header.iter().any(|h| h == c), "{c} was not asked for");
+    }
+    let last = obs.rows.len() - 1;
+    assert!(last >= 3, "the smoke run has several frames");
+    for row in 0..=last {
+        let frame = obs.int(row, "frame");
+        let field = |c: &str| obs.rows[row][obs.col(c)].clone();
+        let fa = obs.float(row, "periphery_fraction_A");
+        assert!((fa + obs.float(row, "periphery_fraction_B") - 1.0).abs() < 1e-12);
+        assert_eq!(
+            !field("nematic_order").is_empty(),
+            frame.is_multiple_of(2) || row == last,
+            "frame {frame}: nematic_order {:?}",
+            field("nematic_order")
+        );
+        assert_eq!(
+            out.join("nematic")
+                .join(format!("frame_{frame:05}.csv"))
+                .exists(),
+            frame.is_multiple_of(2) || row == last
+        );
+        assert_eq!(
+            out.join("correlation")
+                .join(format!("frame_{frame:05}.csv"))
+                .exists(),
+            row == last
+        );
+    }
+    let final_ = Csv::read(
+        &out.join("snapshots")
+            .join(format!("frame_{:05}.csv", obs.int(last, "frame"))),
+    );
+    assert!(
+        final_
+            .header
+            .ends_with(&["peripheral".to_string(), "boundary_distance".to_string()])
+    );
+    let flagged = final_
+        .rows
+        .iter()
+        .filter(|r| r[final_.col("peripheral")] == "1")
+        .count() as u64;
+    assert_eq!(flagged, obs.int(last, "periphery_cells"));
+}
+
+#[test]
+fn bad_measurement_settings_are_refused() {
+    let (o, tmp) = run_smoke_measuring("(periphry: ())");
+    let path = tmp.path().join("measuring.ron").display().to_string();
+    assert_input_error(&o, &[&format!("{path}:11:20:"), "periphry"]);
+    let (o, _tmp) = run_smoke_measuring("(tracer_depth: ())");
+    assert_input_error(&o, &["measurements.tracer_depth", "passive"]);
+    let (o, _tmp) = run_smoke_measuring("(correlation: (bins: 1))");
+    assert_input_error(&o, &["measurements.correlation.bins"]);
+    let (o, _tmp) = run_smoke_measuring("(periphery: (extra_widths: [2, -1]))");
+    assert_input_error(&o, &["measurements.periphery.extra_widths[1]"]);
+    let (o, _tmp) = run_smoke_measuring("(nematic: (at: Every(0)))");
+    assert_input_error(&o, &["measurements.nematic.at"]);
+}
+
+// ----------------------------------------------------------------- lineage
+
+#[test]
+fn lineage_analysis_agrees_with_the_run_and_its_lineage() {
+    // Snapshots every frame, periphery measured in the run for the cross-check.
+    let tmp = tempfile::tempdir().unwrap();
+    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron"))
+        .replace("snapshot_interval: 1.0", "snapshot_interval: 0.25")
+        .replace(
+            "    plugins: [",
+            "    measurements: (periphery: (width: 2)),\n    plugins: [",
+        );
+    let scenario = tmp.path().join("lineage.ron");
+    std::fs::write(&scenario, text).unwrap();
+    let out = tmp.path().join("out");
+    let o = colony([
+        OsStr::new("--scenario"),
+        scenario.as_os_str(),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("-q"),
+    ]);
+    assert_success(&o, "the run");
+    let o = colony([
+        OsStr::new("lineage"),
+        out.as_os_str(),
+        OsStr::new("--sample"),
+        OsStr::new("1000"),
+        OsStr::new("--window"),
+        OsStr::new("0.5"),
+        OsStr::new("--threshold"),
+        OsStr::new("0.3"),
+        OsStr::new("--keep-initial-periphery"),
+    ]);
+    assert_success(&o, "colony lineage");
+    let traj = Csv::read(&out.join("lineage/trajectories.csv"));
+    let parents: HashMap<String, String> = Csv::read(&out.join("lineage.csv"))
+        .rows
+        .into_iter()
+        .map(|r| (r[0].clone(), r[1].clone()))
+        .collect();
+    let is_ancestor = |a: &str, id: &str| {
+        let mut id = id.to_string();
+        loop {
+            if id == a {
+                return true;
+            }
+            match parents.get(&id) {
+                Some(p) if !p.is_empty() => id = p.clone(),
+                _ => return false,
+            }
+        }
+    };
+    // Each traced cell: one row per snapshot frame, its ancestor at that time,
+    // with the run's own peripheral flag and boundary distance.
+    let n_snaps = snapshots(&out).len();
+    let mut by_cell: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+    for (k, r) in traj.rows.iter().enumerate() {
+        by_cell
+            .entry(r[traj.col("final_id")].clone())
+            .or_default()
+            .push(k);
+    }
+    let obs = Csv::read(&out.join("observables.csv"));
+    let last = obs.rows.len() - 1;
+    let final_snap = Csv::read(
+        &out.join("snapshots")
+            .join(format!("frame_{:05}.csv", obs.int(last, "frame"))),
+    );
+    assert_eq!(
+        by_cell.len(),
+        final_snap.rows.len(),
+        "--sample 1000 traces every cell"
+    );
+    let mut radial = [0usize; 2];
+    let mut cells = [0usize; 2];
+    for (id, rows) in &by_cell {
+        assert_eq!(rows.len(), n_snaps, "cell {id}");
+        let mut previous = String::new();
+        let mut samples = Vec::new();
+        for &k in rows {
+            let r = &traj.rows[k];
+            let ancestor = &r[traj.col("ancestor_id")];
+            assert!(
+                is_ancestor(ancestor, id),
+                "{ancestor} is not an ancestor of {id}"
+            );
+            if !previous.is_empty() {
+                assert!(is_ancestor(&previous, ancestor), "ancestors out of order");
+            }
+            previous = ancestor.clone();
+            let frame: u64 = r[traj.col("frame")].parse().unwrap();
+            let snap = Csv::read(&out.join("snapshots").join(format!("frame_{frame:05}.csv")));
+            let row = snap
+                .rows
+                .iter()
+                .find(|s| s[0] == *ancestor)
+                .expect("the ancestor is in the snapshot");
+            assert_eq!(r[traj.col("peripheral")], row[snap.col("peripheral")]);
+            let (a, b): (f64, f64) = (
+                r[traj.col("boundary_distance")].parse().unwrap(),
+                row[snap.col("boundary_distance")].parse().unwrap(),
+            );
+            assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+            samples.push((
+                r[traj.col("t_over_T")].parse::<f64>().unwrap(),
+                r[traj.col("s_r")].parse::<f64>().unwrap(),
+            ));
+        }
+        let group = usize::from(traj.rows[rows[0]][traj.col("final_group")] == "bulk");
+        cells[group] += 1;
+        radial[group] += usize::from(colony::lineage::sustained_above(&samples, 0.3, 0.5));
+    }
+    // The radial history counts the same lineages.
+    let hist = Csv::read(&out.join("lineage/radial_history.csv"));
+    for (g, name) in ["periphery", "bulk"].iter().enumerate() {
+        let row = hist
+            .rows
+            .iter()
+            .find(|r| r[0] == *name && r[1] == "all")
+            .unwrap();
+        assert_eq!(row[2].parse::<usize>().unwrap(), cells[g], "{name} cells");
+        assert_eq!(
+            row[3].parse::<usize>().unwrap(),
+            radial[g],
+            "{name} radial lineages"
+        );
+    }
+    assert!(cells[0] > 0 && cells[1] > 0);
+
+    // An id that is not in the last snapshot is bad input.
+    let o = colony([
+        OsStr::new("lineage"),
+        out.as_os_str(),
+        OsStr::new("--cells"),
+        OsStr::new("12345"),
+    ]);
+    assert_input_error(&o, &["12345", "last snapshot"]);
+}
+
+// ----------------------------------------------------------------- accuracy and stability
+
+#[test]
+fn accuracy_compares_every_method_with_a_checked_reference() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("acc");
+    let o = colony([
+        OsStr::new("accuracy"),
+        OsStr::new("--scenario"),
+        OsStr::new("scenarios/smoke.ron"),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("--until-time"),
+        OsStr::new("0.5"),
+        OsStr::new("--band-seeds"),
+        OsStr::new("2"),
+        OsStr::new("--euler-dt"),
+        OsStr::new("0.025,0.05,0.1,0.8"),
+        OsStr::new("--heun-dt"),
+        OsStr::new("0.1"),
+        OsStr::new("--rkc-dt"),
+        OsStr::new("0.5"),
+        OsStr::new("--adaptive-tolerance"),
+        OsStr::new("1e-4"),
+        OsStr::new("-q"),
+    ]);
+    assert_success(&o, "colony accuracy");
+    let acc = Csv::read(&out.join("accuracy.csv"));
+    let row = |role: &str, method: &str, dt: &str| {
+        acc.rows
+            .iter()
+            .position(|r| r[0] == role && r[1] == method && r[2] == dt)
+            .unwrap_or_else(|| panic!("no row {role} {method} {dt}"))
+    };
+    // The reference matches itself; the check (twice its step) differs a little.
+    let r = row("reference", "heun", "0.05");
+    assert_eq!(acc.float(r, "position_rms"), 0.0);
+    let c = row("reference-check", "heun", "0.1");
+    let check = acc.float(c, "position_rms");
+    assert!(check > 0.0 && check < 0.01, "{check}");
+    // Euler converges at first order towards the reference.
+    let e1 = acc.float(row("ladder", "euler", "0.025"), "position_rms");
+    let e2 = acc.float(row("ladder", "euler", "0.05"), "position_rms");
+    let e4 = acc.float(row("ladder", "euler", "0.1"), "position_rms");
+    assert!(e1 < e2 && e2 < e4, "{e1} {e2} {e4}");
+    assert!(e4 / e2 > 1.4 && e4 / e2 < 3.0, "ratio {}", e4 / e2);
+    // Every cell is matched by id, and the cost columns are filled in.
+    let k = row("ladder", "euler", "0.05");
+    assert_eq!(acc.int(k, "matched_cells"), acc.int(k, "cells"));
+    assert_eq!(acc.int(k, "force_evaluations"), acc.int(k, "steps"));
+    let h = row("ladder", "heun", "0.1");
+    assert_eq!(acc.int(h, "force_evaluations"), 2 * acc.int(h, "steps"));
+    // Euler at 0.8 breaks down: recorded as unstable, without errors.
+    let u = row("ladder", "euler", "0.8");
+    assert_eq!(acc.int(u, "stable"), 0);
+    assert_eq!(acc.rows[u][acc.col("position_rms")], "");
+    // Adaptive Heun reports its rejections' column.
+    let a = acc
+        .rows
+        .iter()
+        .position(|r| r[1] == "adaptive-heun" && r[3] == "0.0001")
+        .expect("the adaptive row");
+    acc.int(a, "rejected_steps");
+    // Observables and their errors for the scenario's default measurements.
+    acc.col("radial_order_error");
+    acc.col("heterozygosity_balanced_error");
+    let band = Csv::read(&out.join("band.csv"));
+    assert!(
+        band.rows
+            .iter()
+            .any(|r| r[0] == "radial_order" && r[3] == "2")
+    );
+}
+
+#[test]
+fn stability_finds_where_euler_breaks_down_and_rkc_does_not() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("st");
+    let o = colony([
+        OsStr::new("stability"),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("--aspect-ratios"),
+        OsStr::new("5"),
+        OsStr::new("--sizes"),
+        OsStr::new("60"),
+        OsStr::new("--methods"),
+        OsStr::new("euler,rkc"),
+        OsStr::new("--probe-steps"),
+        OsStr::new("20"),
+        OsStr::new("-q"),
+    ]);
+    assert_success(&o, "colony stability");
+    let s = Csv::read(&out.join("stability.csv"));
+    assert_eq!(s.rows.len(), 2);
+    let euler = s.rows.iter().position(|r| r[0] == "euler").unwrap();
+    let rkc = s.rows.iter().position(|r| r[0] == "rkc").unwrap();
+    let stable = s.float(euler, "largest_stable");
+    let unstable = s.float(euler, "first_unstable");
+    assert!(
+        stable >= 0.005 && unstable == 2.0 * stable,
+        "{stable} {unstable}"
+    );
+    assert!(
+        s.rows[euler][s.col("failure")].contains("overlap")
+            || s.rows[euler][s.col("failure")].contains("move")
+    );
+    assert!(s.float(rkc, "largest_stable") >= 10.0 * stable);
+    assert!(s.int(euler, "cells") >= 60);
 }

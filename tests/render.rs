@@ -313,11 +313,12 @@ fn a_run_draws_pictures_and_plots_and_the_commands_redraw_them() {
     let n0 = Frame::read(&snaps[0].1).unwrap().len();
     assert_eq!(cells.children().filter(|n| n.is_element()).count(), n0);
     // Errors: a missing column, a missing frame, a bad extension.
-    let o = colony(&["render", out.to_str().unwrap(), "--color-by", "h0"]);
+    // (the smoke scenario measures no periphery, so its snapshots have no `peripheral`).
+    let o = colony(&["render", out.to_str().unwrap(), "--color-by", "peripheral"]);
     assert_eq!(o.status.code(), Some(2));
     let e = stderr(&o);
     assert!(
-        e.contains("no numeric column `h0`") && e.contains("growth_rate"),
+        e.contains("no numeric column `peripheral`") && e.contains("growth_rate"),
         "{e}"
     );
     let o = colony(&["render", out.to_str().unwrap(), "--frame", "999"]);
