@@ -1,9 +1,11 @@
 //! Time-series plots of a run from its `observables.csv`, against t/T:
 //! the colony size N (log axis), periphery fractions, radial order,
 //! heterozygosity and nematic order — each plot drawn when its columns exist.
+//! A column with empty fields (a measurement taken only at some frames) is
+//! drawn through the frames that have a value, with a marker on each.
 //! Built with [`crate::chart`].
 
-use crate::chart::{Chart, Scale, Series};
+use crate::chart::{Chart, Marker, Scale, Series};
 use crate::draw::{Format, Rgba};
 use crate::render::RunInfo;
 use crate::run::RunError;
@@ -58,6 +60,7 @@ impl Table {
 /// range, and which columns it shows.
 struct PlotSpec {
     stem: &'static str,
+    prefix: &'static str,
     title: &'static str,
     y_label: &'static str,
     scale: Scale,
@@ -91,6 +94,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
     vec![
         PlotSpec {
             stem: "cells",
+            prefix: "n",
             title: "Colony size",
             y_label: "number of cells N",
             scale: Scale::Log,
@@ -99,6 +103,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
         },
         PlotSpec {
             stem: "periphery",
+            prefix: "periphery_fraction",
             title: "Periphery fractions",
             y_label: "fraction of the periphery φ",
             scale: Scale::Linear,
@@ -107,6 +112,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
         },
         PlotSpec {
             stem: "radial_order",
+            prefix: "radial_order",
             title: "Radial order",
             y_label: "mean radial order s̄_r",
             scale: Scale::Linear,
@@ -115,6 +121,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
         },
         PlotSpec {
             stem: "heterozygosity",
+            prefix: "heterozygosity",
             title: "Local heterozygosity",
             y_label: "mean local heterozygosity H̄₀",
             scale: Scale::Linear,
@@ -123,6 +130,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
         },
         PlotSpec {
             stem: "nematic_order",
+            prefix: "nematic_order",
             title: "Nematic order",
             y_label: "nematic order S",
             scale: Scale::Linear,
@@ -140,35 +148,41 @@ fn styled(series: Series, column: &str, run: Option<&RunInfo>) -> Series {
     }
     if let Some(run) = run {
         for (name, _) in &run.populations {
-            if column.ends_with(&format!("_{name}")) || column.contains(&format!("_{name}_")) {
+            if column.ends_with(&format!("_{name}")) {
                 return series.with_color(run.color_of(name));
+            }
+            if column.contains(&format!("_{name}_w")) {
+                // Another periphery width: the population's colour, thinner and dashed.
+                return series
+                    .with_color(run.color_of(name))
+                    .with_width(1.2)
+                    .dashed();
             }
         }
     }
     series.with_color(Rgba::rgb(0x20, 0x20, 0x20))
 }
 
-/// The legend name of `column`: the population for `…_<pop>`, "all cells"
-/// for the colony-wide column, the rest of the name otherwise.
-fn legend_name(column: &str, first: &str, populations: &[String]) -> String {
-    for p in populations {
-        if let Some(stem) = column.strip_suffix(&format!("_{p}")) {
-            if stem == first || stem == "n" {
-                return p.clone();
-            }
-            return format!(
-                "{p} ({})",
-                stem.strip_prefix(first).unwrap_or(stem).trim_matches('_')
-            );
-        }
-    }
-    if column == first || column == "n_cells" {
+/// The legend name of `column` in a plot of `prefix…` columns: "all cells"
+/// for the colony-wide column, the population for `prefix_<pop>`, the
+/// population and periphery width for `prefix_<pop>_w<W>`, the rest of the
+/// name otherwise (`balanced`).
+fn legend_name(column: &str, prefix: &str, populations: &[String]) -> String {
+    if column == prefix || column == "n_cells" {
         return "all cells".into();
     }
-    column
-        .strip_prefix(first)
-        .map_or(column, |s| s.trim_matches('_'))
-        .replace('_', " ")
+    let rest = column
+        .strip_prefix(prefix)
+        .map_or(column, |r| r.trim_start_matches('_'));
+    for p in populations {
+        if rest == p {
+            return p.clone();
+        }
+        if let Some(w) = rest.strip_prefix(&format!("{p}_w")) {
+            return format!("{p}, w_p = {w} d");
+        }
+    }
+    rest.replace('_', " ")
 }
 
 /// Write the time-series plots of the run in `dir` into `out` (default
@@ -212,9 +226,22 @@ pub fn plot_run(
         }
         for c in &spec.columns {
             let ys = table.column(c).expect("listed columns exist");
-            let pts: Vec<(f64, f64)> = t.iter().copied().zip(ys.iter().copied()).collect();
-            let name = legend_name(c, &spec.columns[0], &populations);
-            chart = chart.series(styled(Series::line(name, pts), c, run.as_ref()));
+            // A measurement taken only at some frames (`at: Snapshots`)
+            // has empty fields between: join its points and mark them.
+            let all = t.len();
+            let pts: Vec<(f64, f64)> = t
+                .iter()
+                .copied()
+                .zip(ys.iter().copied())
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect();
+            let sparse = pts.len() < all;
+            let name = legend_name(c, spec.prefix, &populations);
+            let mut series = styled(Series::line(name, pts), c, run.as_ref());
+            if sparse {
+                series = series.with_marker(Marker::Circle);
+            }
+            chart = chart.series(series);
         }
         let drawing = chart
             .to_drawing()

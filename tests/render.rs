@@ -456,3 +456,64 @@ fn an_error_against_cost_chart_has_its_series_band_and_legend() {
     let img = decode(&drawing.to_png().unwrap());
     assert_eq!((img.0, img.1), (900, 560));
 }
+
+#[test]
+fn measured_columns_colour_pictures_and_fill_every_plot() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(Path::new(ROOT).join("scenarios/smoke.ron")).unwrap();
+    let text = text.replace(
+        "output: (frame_interval: 0.25, snapshot_interval: 1.0),",
+        r#"output: (frame_interval: 0.25, snapshot_interval: 1.0,
+            pictures: (color_by: ["s_r", "h0", "peripheral"], size: 200), plots: true),
+        measurements: (radial_order: (), heterozygosity: (),
+            periphery: (extra_widths: [2]), nematic: ()),"#,
+    );
+    assert!(text.contains("measurements"), "smoke.ron changed: {text}");
+    let scenario = tmp.path().join("measured.ron");
+    std::fs::write(&scenario, text).unwrap();
+    let out = tmp.path().join("run");
+    let o = colony(&[
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let snaps = colony::render::snapshot_files(&out).unwrap();
+    for (k, _) in &snaps {
+        for by in ["s_r", "h0", "peripheral"] {
+            let png = out.join(format!("pictures/frame_{k:05}_{by}.png"));
+            assert_eq!(png_size(&png), (200, 200));
+        }
+    }
+    let texts = |stem: &str| -> Vec<String> {
+        let svg = std::fs::read_to_string(out.join(format!("plots/{stem}.svg")))
+            .unwrap_or_else(|e| panic!("plots/{stem}.svg: {e}"));
+        let doc = roxmltree::Document::parse(&svg).unwrap();
+        let legend = doc
+            .descendants()
+            .find(|n| n.attribute("id") == Some("legend"))
+            .unwrap();
+        legend
+            .descendants()
+            .filter(|n| n.has_tag_name("text"))
+            .filter_map(|n| n.text().map(str::to_string))
+            .collect()
+    };
+    assert_eq!(
+        texts("periphery"),
+        ["A", "B", "A, w_p = 2 d", "B, w_p = 2 d"]
+    );
+    assert_eq!(texts("nematic_order"), ["all cells"]);
+    // Nematic order is measured at snapshots only: its points are joined
+    // through the empty frames and marked, one marker per snapshot.
+    let svg = std::fs::read_to_string(out.join("plots/nematic_order.svg")).unwrap();
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let series = doc
+        .descendants()
+        .find(|n| n.attribute("id") == Some("series"))
+        .unwrap();
+    let shapes = series.children().filter(|n| n.is_element()).count();
+    assert_eq!(shapes, 1 + snaps.len(), "a line and a marker per snapshot");
+}
