@@ -2,6 +2,7 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod collect;
 pub mod components;
 pub mod engine;
 pub mod geometry;
@@ -17,6 +18,7 @@ pub mod placement;
 pub mod progress;
 pub mod run;
 pub mod scenario;
+pub mod sweep;
 
 /// Scenario plugins. They live in the top-level `plugins/` folder so that the
 /// engine (everything else in this crate) visibly does not depend on them:

@@ -84,6 +84,87 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
     },
+    /// Run a sweep: every member of a sweep file (a base scenario, the
+    /// settings to vary and the seeds), here or as a Slurm job array.
+    /// Complete members are skipped, so running it again resumes.
+    Sweep(SweepArgs),
+    /// Merge a sweep's members: mean and standard error over seeds of every
+    /// observable, per parameter set and time, and the paper's summary fits.
+    Collect(CollectArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct SweepArgs {
+    /// Sweep file (RON), e.g. sweeps/smoke.ron.
+    file: PathBuf,
+    /// Output folder [default: runs/<sweep file name>]; on a shared file system for --slurm.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Members run at once [default: one per core].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=4096))]
+    jobs: Option<u32>,
+    /// Force-kernel threads per member.
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1024))]
+    threads: u32,
+    /// Print the members (index, seed, parameter values) and exit.
+    #[arg(long, conflicts_with_all = ["member", "array_task", "slurm"])]
+    list: bool,
+    /// Run only member K, in this process (what each local worker and Slurm task does).
+    #[arg(long, value_name = "K", conflicts_with_all = ["array_task", "slurm"])]
+    member: Option<usize>,
+    /// Run the member named by SLURM_ARRAY_TASK_ID (the line the sbatch script runs).
+    #[arg(long, conflicts_with = "slurm")]
+    array_task: bool,
+    /// Write DIR/sweep.sbatch, a Slurm job array of the unfinished members, instead of running.
+    #[arg(long)]
+    slurm: bool,
+    /// Submit the script with sbatch.
+    #[arg(long, requires = "slurm")]
+    submit: bool,
+    /// Slurm time limit per member, e.g. 24:00:00.
+    #[arg(long, value_name = "LIMIT", requires = "slurm")]
+    time: Option<String>,
+    /// Slurm memory per member, e.g. 2G.
+    #[arg(long, value_name = "SIZE", requires = "slurm")]
+    mem: Option<String>,
+    /// Slurm partition.
+    #[arg(long, value_name = "NAME", requires = "slurm")]
+    partition: Option<String>,
+    /// Slurm account.
+    #[arg(long, value_name = "NAME", requires = "slurm")]
+    account: Option<String>,
+    /// Slurm job name [default: colony-<sweep file name>].
+    #[arg(long, value_name = "NAME", requires = "slurm")]
+    job_name: Option<String>,
+    /// Most array tasks running at once (sbatch --array=…%N).
+    #[arg(long, value_name = "N", requires = "slurm")]
+    max_running: Option<usize>,
+    /// A further #SBATCH line, as given, e.g. --sbatch-option=--qos=long (repeatable).
+    #[arg(
+        long,
+        value_name = "OPTION",
+        requires = "slurm",
+        allow_hyphen_values = true
+    )]
+    sbatch_option: Vec<String>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct CollectArgs {
+    /// A sweep's output folder.
+    dir: PathBuf,
+    /// Where the merged CSV files (and plots) go [default: DIR/collected].
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Time (t/T) of the periphery fit; default: each member's last frame.
+    #[arg(long, value_name = "T")]
+    at: Option<f64>,
+    /// Print nothing but errors.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 fn main() -> ExitCode {
@@ -113,6 +194,8 @@ fn main() -> ExitCode {
             min_steps,
             min_seconds,
         }) => bench(cells, threads, *min_steps, *min_seconds),
+        Some(Command::Sweep(args)) => sweep(args),
+        Some(Command::Collect(args)) => collect(args),
         None => execute(&cli),
     };
     match result {
@@ -178,14 +261,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         || std::thread::available_parallelism().map_or(1, |n| n.get()),
         |t| t as usize,
     );
-    let interrupt = InterruptFlag::default();
-    let flag = interrupt.0.clone();
-    // A second Ctrl-C while the last frame is written is left to the default handler's effect: exit.
-    let _ = ctrlc::set_handler(move || {
-        if flag.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-    });
+    let interrupt = interrupt_on_ctrl_c();
     let opts = RunOptions {
         out,
         force: cli.force,
@@ -217,4 +293,212 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// Ctrl-C for a run: the first sets `flag` (the run writes its last frame
+/// and stops), a second exits at once.
+fn interrupt_on_ctrl_c() -> InterruptFlag {
+    let interrupt = InterruptFlag::default();
+    let flag = interrupt.0.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    });
+    interrupt
+}
+
+fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
+    use colony::sweep::{MemberOutcome, Sweep, local, slurm};
+    let registry = colony::plugins::registry();
+    let sweep = Sweep::load(&args.file, &registry)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        let stem = args
+            .file
+            .file_stem()
+            .map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
+        PathBuf::from("runs").join(stem)
+    });
+    if args.list {
+        let mut w = csv::Writer::from_writer(std::io::stdout());
+        let mut header = vec!["member".to_string(), "seed".into()];
+        header.extend(sweep.params.iter().map(|p| p.name.clone()));
+        let _ = w.write_record(&header);
+        for m in &sweep.members {
+            let mut rec = vec![m.index.to_string(), m.seed.to_string()];
+            rec.extend(m.values.iter().cloned());
+            let _ = w.write_record(&rec);
+        }
+        let _ = w.flush();
+        return Ok(ExitCode::SUCCESS);
+    }
+    let exe = std::env::current_exe()
+        .map_err(|e| RunError::Io(format!("finding the colony binary: {e}")))?;
+    let threads = args.threads as usize;
+    let member = if args.array_task {
+        Some(slurm::array_task_id()?)
+    } else {
+        args.member
+    };
+    if let Some(k) = member {
+        sweep.ensure_plan(&out)?;
+        let opts = RunOptions {
+            out: out.clone(),
+            force: false,
+            threads,
+            progress: colony::progress::ProgressMode::detect(args.quiet),
+            interrupt: interrupt_on_ctrl_c(),
+        };
+        let desc = if k < sweep.members.len() {
+            sweep.describe(k)
+        } else {
+            format!("member {k}")
+        };
+        let say = |m: String| {
+            if !args.quiet {
+                eprintln!("colony sweep: {m}");
+            }
+        };
+        return match colony::sweep::run_member(&sweep, &out, k, &registry, opts)? {
+            MemberOutcome::AlreadyComplete => {
+                say(format!("{desc} is already complete; nothing to do"));
+                Ok(ExitCode::SUCCESS)
+            }
+            MemberOutcome::Complete(s) => {
+                say(format!(
+                    "{desc} done at t/T = {:.4} with {} cells after {} steps in {:.1} s; output in {}",
+                    s.t_over_t,
+                    s.cells,
+                    s.steps,
+                    s.wall.as_secs_f64(),
+                    s.out.display()
+                ));
+                Ok(ExitCode::SUCCESS)
+            }
+            MemberOutcome::Interrupted(s) => {
+                say(format!(
+                    "{desc} interrupted at t/T = {:.4}; it reruns from the start next time",
+                    s.t_over_t
+                ));
+                Ok(ExitCode::from(130))
+            }
+        };
+    }
+    if args.slurm {
+        let opts = slurm::SlurmOptions {
+            job_name: args.job_name.clone(),
+            time: args.time.clone(),
+            mem: args.mem.clone(),
+            partition: args.partition.clone(),
+            account: args.account.clone(),
+            max_running: args.max_running,
+            threads,
+            extra: args.sbatch_option.clone(),
+        };
+        let Some((script, tasks)) = slurm::write_script(&sweep, &args.file, &out, &exe, &opts)?
+        else {
+            if !args.quiet {
+                eprintln!(
+                    "colony sweep: all {} members are complete; nothing to submit. Next: colony collect {}",
+                    sweep.members.len(),
+                    out.display()
+                );
+            }
+            return Ok(ExitCode::SUCCESS);
+        };
+        if args.submit {
+            let id = slurm::submit(&script)?;
+            println!("{id}");
+            if !args.quiet {
+                eprintln!(
+                    "colony sweep: submitted job array {id} ({tasks} of {} members) from {}; when it is done: colony collect {}",
+                    sweep.members.len(),
+                    script.display(),
+                    out.display()
+                );
+            }
+        } else if !args.quiet {
+            eprintln!(
+                "colony sweep: wrote {} ({tasks} of {} members); submit it with: sbatch {}",
+                script.display(),
+                sweep.members.len(),
+                script.display()
+            );
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let presses = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let counter = presses.clone();
+    let _ = ctrlc::set_handler(move || {
+        counter.fetch_add(1, Ordering::SeqCst);
+    });
+    let opts = local::LocalOptions {
+        jobs: args.jobs.map_or_else(
+            || std::thread::available_parallelism().map_or(1, |n| n.get()),
+            |j| j as usize,
+        ),
+        threads,
+        quiet: args.quiet,
+        exe,
+        interrupts: presses,
+    };
+    let report = local::run_local(&sweep, &args.file, &out, &opts)?;
+    if !args.quiet {
+        eprintln!(
+            "colony sweep: {} members: {} ran now, {} were complete, {} failed, {} unfinished; output in {}{}",
+            report.total,
+            report.ran,
+            report.skipped,
+            report.failed.len(),
+            report.unfinished,
+            out.display(),
+            if report.failed.is_empty() && report.unfinished == 0 {
+                format!("; next: colony collect {}", out.display())
+            } else {
+                String::new()
+            }
+        );
+    }
+    if !report.failed.is_empty() {
+        let list: Vec<String> = report
+            .failed
+            .iter()
+            .map(|(k, m)| format!("{}: {m}", sweep.describe(*k)))
+            .collect();
+        return Err(RunError::Simulation(format!(
+            "{} of {} members failed (run the same command again to retry them): {}",
+            report.failed.len(),
+            report.total,
+            list.join("; ")
+        )));
+    }
+    Ok(if report.interrupted || report.unfinished > 0 {
+        if !args.quiet {
+            eprintln!("colony sweep: interrupted; run the same command again to resume");
+        }
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn collect(args: &CollectArgs) -> Result<ExitCode, RunError> {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.dir.join("collected"));
+    let report = colony::collect::collect(&args.dir, &out, args.at)?;
+    if !args.quiet {
+        for line in &report.notes {
+            eprintln!("colony collect: {line}");
+        }
+        eprintln!(
+            "colony collect: {} members in {} parameter sets; wrote {} into {}",
+            report.members,
+            report.groups,
+            report.files.join(", "),
+            out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }

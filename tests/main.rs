@@ -1,3 +1,4 @@
 mod cli;
 mod engine;
 mod plugins;
+mod sweep;
