@@ -460,16 +460,21 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
         );
     }
     if !report.failed.is_empty() {
-        let list: Vec<String> = report
-            .failed
-            .iter()
-            .map(|(k, m)| format!("{}: {m}", sweep.describe(*k)))
-            .collect();
+        let mut ks: Vec<usize> = report.failed.iter().map(|f| f.0).collect();
+        ks.sort_unstable();
+        let list: Vec<String> = ks.iter().map(|k| k.to_string()).collect();
+        let why = if args.quiet {
+            // The per-member messages were not printed: give the first.
+            format!("; the first: {}", report.failed[0].1)
+        } else {
+            " (messages above)".to_string()
+        };
         return Err(RunError::Simulation(format!(
-            "{} of {} members failed (run the same command again to retry them): {}",
+            "{} of {} members failed: {}{why}; their logs are in {}; running the same command again retries them",
             report.failed.len(),
             report.total,
-            list.join("; ")
+            list.join(", "),
+            out.join("logs").display()
         )));
     }
     Ok(if report.interrupted || report.unfinished > 0 {
