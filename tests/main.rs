@@ -1,4 +1,5 @@
 mod cli;
 mod engine;
+mod measure;
 mod plugins;
 mod sweep;
