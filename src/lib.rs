@@ -2,9 +2,11 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod chart;
 pub mod collect;
 pub mod components;
 pub mod correlation;
+pub mod draw;
 pub mod engine;
 pub mod geometry;
 pub mod growth;
@@ -18,7 +20,9 @@ pub mod output;
 pub mod params;
 pub mod periphery;
 pub mod placement;
+pub mod plot;
 pub mod progress;
+pub mod render;
 pub mod run;
 pub mod scenario;
 pub mod sweep;

@@ -60,7 +60,7 @@ struct Cli {
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
     /// Print nothing but errors.
-    #[arg(long, short)]
+    #[arg(long, short, global = true)]
     quiet: bool,
 }
 
@@ -91,6 +91,49 @@ enum Command {
     /// Merge a sweep's members: mean and standard error over seeds of every
     /// observable, per parameter set and time, and the paper's summary fits.
     Collect(CollectArgs),
+    /// Draw a snapshot of a finished run: every cell a capsule of its true
+    /// size, coloured by population or by a numeric snapshot column, with a
+    /// colour bar or legend, a scale bar in d, and t/T and N.
+    Render {
+        /// The run's output folder.
+        dir: PathBuf,
+        /// Frame index K of snapshots/frame_K.csv [default: the last snapshot].
+        #[arg(long, value_name = "K")]
+        frame: Option<u64>,
+        #[command(flatten)]
+        look: Look,
+        /// Picture file, .png or .svg [default: DIR/pictures/frame_KKKKK_<color-by>.png].
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
+    /// Draw the time-series plots of a run from its observables.csv, against
+    /// t/T: N (log axis), periphery fractions, radial order, heterozygosity,
+    /// nematic order, each when its columns exist.
+    Plot {
+        /// The run's output folder.
+        dir: PathBuf,
+        /// Folder for the plots [default: DIR/plots].
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Formats to write.
+        #[arg(long, value_delimiter = ',', default_value = "png,svg", value_parser = ["png", "svg"])]
+        format: Vec<String>,
+    },
+    /// Draw every snapshot of a run as numbered PNGs in DIR/movie/<color-by>/
+    /// and, when ffmpeg is on the PATH, DIR/movie/<color-by>.mp4.
+    Movie {
+        /// The run's output folder.
+        dir: PathBuf,
+        #[command(flatten)]
+        look: Look,
+        /// Frames per second of the MP4.
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..=240))]
+        fps: u32,
+        /// Draw every frame at the last frame's scale (the colony grows on
+        /// screen) instead of filling each frame.
+        #[arg(long)]
+        fixed_view: bool,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -147,9 +190,6 @@ struct SweepArgs {
         allow_hyphen_values = true
     )]
     sbatch_option: Vec<String>,
-    /// Print nothing but errors.
-    #[arg(long, short)]
-    quiet: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -162,9 +202,60 @@ struct CollectArgs {
     /// Time (t/T) of the periphery fit; default: each member's last frame.
     #[arg(long, value_name = "T")]
     at: Option<f64>,
-    /// Print nothing but errors.
-    #[arg(long, short)]
-    quiet: bool,
+}
+
+/// How a snapshot picture looks.
+#[derive(clap::Args, Debug)]
+struct Look {
+    /// Colour cells by `population` or a numeric snapshot column: s_r
+    /// (blue-red over [-1, 1]), h0 (over [0, 1]), peripheral (two colours),
+    /// or any other (over its range).
+    #[arg(long, value_name = "X", default_value = "population")]
+    color_by: String,
+    /// Width and height in pixels.
+    #[arg(long, value_name = "PX", default_value_t = colony::render::DEFAULT_SIZE, value_parser = clap::value_parser!(u32).range(16..=16384))]
+    size: u32,
+    /// Population colours, replacing the run's, e.g. A=#4f8fd0,B=#8c562d.
+    #[arg(long, value_name = "POP=#RRGGBB,...")]
+    colors: Option<String>,
+    /// Colour range LOW,HIGH of a numeric column.
+    #[arg(long, value_name = "LOW,HIGH", allow_hyphen_values = true)]
+    range: Option<String>,
+}
+
+impl Look {
+    fn options(&self) -> Result<colony::render::RenderOptions, RunError> {
+        let colors = match &self.colors {
+            Some(c) => colony::render::parse_colors(c)
+                .map_err(|e| RunError::Input(format!("--colors: {e}")))?,
+            None => Vec::new(),
+        };
+        let range = match &self.range {
+            Some(r) => {
+                let bad = || {
+                    RunError::Input(format!(
+                        "--range {r}: write LOW,HIGH with LOW < HIGH, e.g. -1,1"
+                    ))
+                };
+                let (lo, hi) = r.split_once(',').ok_or_else(bad)?;
+                let (lo, hi): (f64, f64) = (
+                    lo.trim().parse().map_err(|_| bad())?,
+                    hi.trim().parse().map_err(|_| bad())?,
+                );
+                if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                    return Err(bad());
+                }
+                Some((lo, hi))
+            }
+            None => None,
+        };
+        Ok(colony::render::RenderOptions {
+            color_by: colony::render::ColorBy::parse(&self.color_by),
+            size: self.size,
+            colors,
+            range,
+        })
+    }
 }
 
 fn main() -> ExitCode {
@@ -194,8 +285,43 @@ fn main() -> ExitCode {
             min_steps,
             min_seconds,
         }) => bench(cells, threads, *min_steps, *min_seconds),
-        Some(Command::Sweep(args)) => sweep(args),
-        Some(Command::Collect(args)) => collect(args),
+        Some(Command::Sweep(args)) => sweep(args, cli.quiet),
+        Some(Command::Collect(args)) => collect(args, cli.quiet),
+        Some(Command::Render {
+            dir,
+            frame,
+            look,
+            out,
+        }) => look.options().and_then(|o| {
+            let path = colony::render::render_command(dir, *frame, out.as_deref(), &o)?;
+            if !cli.quiet {
+                eprintln!("colony: wrote {}", path.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }),
+        Some(Command::Plot { dir, out, format }) => plot(dir, out.as_deref(), format, cli.quiet),
+        Some(Command::Movie {
+            dir,
+            look,
+            fps,
+            fixed_view,
+        }) => look.options().and_then(|o| {
+            let m = colony::render::movie_command(dir, &o, *fps, *fixed_view)?;
+            if !cli.quiet {
+                eprintln!(
+                    "colony: wrote {} frames into {}",
+                    m.frames,
+                    m.frames_dir.display()
+                );
+                if let Some(mp4) = &m.mp4 {
+                    eprintln!("colony: wrote {}", mp4.display());
+                }
+            }
+            if let Some(note) = &m.note {
+                eprintln!("colony: {note}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }),
         None => execute(&cli),
     };
     match result {
@@ -229,6 +355,28 @@ fn bench(
         for &t in threads {
             let row = colony::bench::time_steps(cells, t, min_steps, min_seconds)?;
             println!("{}", row.csv());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn plot(
+    dir: &std::path::Path,
+    out: Option<&std::path::Path>,
+    format: &[String],
+    quiet: bool,
+) -> Result<ExitCode, RunError> {
+    let formats: Vec<colony::draw::Format> = format
+        .iter()
+        .map(|f| match f.as_str() {
+            "svg" => colony::draw::Format::Svg,
+            _ => colony::draw::Format::Png,
+        })
+        .collect();
+    let files = colony::plot::plot_run(dir, out, &formats)?;
+    if !quiet {
+        for f in files {
+            eprintln!("colony: wrote {}", f.display());
         }
     }
     Ok(ExitCode::SUCCESS)
@@ -270,6 +418,20 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         interrupt,
     };
     let summary = run(&mut scenario, &opts)?;
+    if scenario.settings.output.plots {
+        let files = colony::plot::plot_run(
+            &summary.out,
+            None,
+            &[colony::draw::Format::Png, colony::draw::Format::Svg],
+        )?;
+        if !cli.quiet {
+            eprintln!(
+                "colony: wrote {} plots into {}",
+                files.len(),
+                summary.out.join("plots").display()
+            );
+        }
+    }
     if !cli.quiet {
         let secs = summary.wall.as_secs_f64();
         eprintln!(
@@ -308,7 +470,7 @@ fn interrupt_on_ctrl_c() -> InterruptFlag {
     interrupt
 }
 
-fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
+fn sweep(args: &SweepArgs, quiet: bool) -> Result<ExitCode, RunError> {
     use colony::sweep::{MemberOutcome, Sweep, local, slurm};
     let registry = colony::plugins::registry();
     let sweep = Sweep::load(&args.file, &registry)?;
@@ -346,7 +508,7 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
             out: out.clone(),
             force: false,
             threads,
-            progress: colony::progress::ProgressMode::detect(args.quiet),
+            progress: colony::progress::ProgressMode::detect(quiet),
             interrupt: interrupt_on_ctrl_c(),
         };
         let desc = if k < sweep.members.len() {
@@ -355,7 +517,7 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
             format!("member {k}")
         };
         let say = |m: String| {
-            if !args.quiet {
+            if !quiet {
                 eprintln!("colony sweep: {m}");
             }
         };
@@ -397,7 +559,7 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
         };
         let Some((script, tasks)) = slurm::write_script(&sweep, &args.file, &out, &exe, &opts)?
         else {
-            if !args.quiet {
+            if !quiet {
                 eprintln!(
                     "colony sweep: all {} members are complete; nothing to submit. Next: colony collect {}",
                     sweep.members.len(),
@@ -409,7 +571,7 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
         if args.submit {
             let id = slurm::submit(&script)?;
             println!("{id}");
-            if !args.quiet {
+            if !quiet {
                 eprintln!(
                     "colony sweep: submitted job array {id} ({tasks} of {} members) from {}; when it is done: colony collect {}",
                     sweep.members.len(),
@@ -417,7 +579,7 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
                     out.display()
                 );
             }
-        } else if !args.quiet {
+        } else if !quiet {
             eprintln!(
                 "colony sweep: wrote {} ({tasks} of {} members); submit it with: sbatch {}",
                 script.display(),
@@ -438,12 +600,12 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
             |j| j as usize,
         ),
         threads,
-        quiet: args.quiet,
+        quiet,
         exe,
         interrupts: presses,
     };
     let report = local::run_local(&sweep, &args.file, &out, &opts)?;
-    if !args.quiet {
+    if !quiet {
         eprintln!(
             "colony sweep: {} members: {} ran now, {} were complete, {} failed, {} unfinished; output in {}{}",
             report.total,
@@ -463,7 +625,7 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
         let mut ks: Vec<usize> = report.failed.iter().map(|f| f.0).collect();
         ks.sort_unstable();
         let list: Vec<String> = ks.iter().map(|k| k.to_string()).collect();
-        let why = if args.quiet {
+        let why = if quiet {
             // The per-member messages were not printed: give the first.
             format!("; the first: {}", report.failed[0].1)
         } else {
@@ -478,7 +640,7 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
         )));
     }
     Ok(if report.interrupted || report.unfinished > 0 {
-        if !args.quiet {
+        if !quiet {
             eprintln!("colony sweep: interrupted; run the same command again to resume");
         }
         ExitCode::from(130)
@@ -487,13 +649,13 @@ fn sweep(args: &SweepArgs) -> Result<ExitCode, RunError> {
     })
 }
 
-fn collect(args: &CollectArgs) -> Result<ExitCode, RunError> {
+fn collect(args: &CollectArgs, quiet: bool) -> Result<ExitCode, RunError> {
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| args.dir.join("collected"));
     let report = colony::collect::collect(&args.dir, &out, args.at)?;
-    if !args.quiet {
+    if !quiet {
         for line in &report.notes {
             eprintln!("colony collect: {line}");
         }

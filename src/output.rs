@@ -288,6 +288,7 @@ pub fn write_frame_files(
     extra: Res<CellColumns>,
     tables: Res<FrameTables>,
     packed: Res<FrameCells>,
+    pictures: Option<Res<crate::render::AutoPictures>>,
 ) {
     let Some(mut out) = out else {
         births.0.clear();
@@ -327,6 +328,16 @@ pub fn write_frame_files(
                 .map_err(|e| format!("creating {}: {e}", dir.display()))?;
             let path = dir.join(format!("frame_{:05}.csv", frame.index));
             std::fs::write(&path, text).map_err(|e| format!("writing {}: {e}", path.display()))?;
+        }
+        // Pictures after the snapshot and the measurements' tables they may draw from.
+        if frame.snapshot
+            && let Some(p) = &pictures
+        {
+            let t = record.columns.iter().find_map(|(n, v)| match v {
+                Value::Float(t) if n == "t_over_T" => Some(*t),
+                _ => None,
+            });
+            crate::render::write_auto_pictures(p, &out.dir, frame.index, t)?;
         }
         Ok(())
     })();

@@ -2,4 +2,5 @@ mod cli;
 mod engine;
 mod measure;
 mod plugins;
+mod render;
 mod sweep;
