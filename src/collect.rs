@@ -13,6 +13,7 @@
 //! cell count writes one more, earlier-than-grid frame at its stop; that row
 //! is not on the grid and enters only the last-frame table (`final.csv`).
 
+use crate::chart::{Chart, Fit, Marker, PALETTE, Scale, Series, linear_fit};
 use crate::run::RunError;
 use crate::scenario::{ScenarioSettings, ron_options};
 use crate::sweep::{MARKER, Plan};
@@ -82,44 +83,6 @@ pub fn mean_se(xs: &[f64]) -> (Option<f64>, Option<f64>) {
     }
     let var = xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1) as f64;
     (Some(m), Some((var / n as f64).sqrt()))
-}
-
-/// Least-squares line `y = slope·x + intercept` and its `R²`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LineFit {
-    /// Slope.
-    pub slope: f64,
-    /// Intercept.
-    pub intercept: f64,
-    /// Coefficient of determination (`None` when every `y` is equal).
-    pub r2: Option<f64>,
-}
-
-/// Fit a line through `points` (at least two distinct `x`).
-pub fn fit_line(points: &[(f64, f64)]) -> Option<LineFit> {
-    let n = points.len() as f64;
-    if points.len() < 2 {
-        return None;
-    }
-    let mx = points.iter().map(|p| p.0).sum::<f64>() / n;
-    let my = points.iter().map(|p| p.1).sum::<f64>() / n;
-    let sxx: f64 = points.iter().map(|p| (p.0 - mx).powi(2)).sum();
-    let sxy: f64 = points.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
-    let syy: f64 = points.iter().map(|p| (p.1 - my).powi(2)).sum();
-    if sxx <= 0.0 {
-        return None;
-    }
-    let slope = sxy / sxx;
-    let intercept = my - slope * mx;
-    let ss_res: f64 = points
-        .iter()
-        .map(|p| (p.1 - (slope * p.0 + intercept)).powi(2))
-        .sum();
-    Some(LineFit {
-        slope,
-        intercept,
-        r2: (syy > 0.0).then(|| 1.0 - ss_res / syy),
-    })
 }
 
 struct MemberData {
@@ -419,6 +382,7 @@ pub fn collect(dir: &Path, out: &Path, at: Option<f64>) -> Result<CollectReport,
     let mut fit_rows: Vec<Vec<String>> = Vec::new();
     let mut point_rows: Vec<Vec<String>> = Vec::new();
     let mut any_periphery = false;
+    let mut fits: Vec<FitPlot> = Vec::new();
     for (pi, (pop, _)) in pops.iter().enumerate() {
         let prefix = format!("periphery_fraction_{pop}");
         let cols: Vec<&String> = columns
@@ -457,6 +421,7 @@ pub fn collect(dir: &Path, out: &Path, at: Option<f64>) -> Result<CollectReport,
         for col in cols {
             for (key, gis) in &families {
                 let mut pts = Vec::new();
+                let mut shown = Vec::new();
                 for &gi in gis {
                     let a = members[groups[gi].members[0]].populations[pi].1;
                     let (m, se, n) = value_at(gi, col, at);
@@ -473,9 +438,18 @@ pub fn collect(dir: &Path, out: &Path, at: Option<f64>) -> Result<CollectReport,
                     point_rows.push(rec);
                     if let Some(m) = m {
                         pts.push((a, m));
+                        shown.push((a, m, se));
                     }
                 }
-                let fit = fit_line(&pts);
+                let fit = linear_fit(&pts);
+                if *col == prefix {
+                    fits.push(FitPlot {
+                        family: key.join(", "),
+                        pop: pop.clone(),
+                        points: shown,
+                        fit,
+                    });
+                }
                 let mut rec = key.clone();
                 rec.extend([
                     pop.clone(),
@@ -484,7 +458,7 @@ pub fn collect(dir: &Path, out: &Path, at: Option<f64>) -> Result<CollectReport,
                     pts.len().to_string(),
                     fmt(fit.map(|f| f.slope)),
                     fmt(fit.map(|f| f.intercept)),
-                    fmt(fit.and_then(|f| f.r2)),
+                    fmt(fit.map(|f| f.r2).filter(|r| r.is_finite())),
                 ]);
                 fit_rows.push(rec);
             }
@@ -543,7 +517,229 @@ pub fn collect(dir: &Path, out: &Path, at: Option<f64>) -> Result<CollectReport,
             report.files.push(file.into());
         }
     }
+    // Plots: the fits, the final-time tables and a few time series.
+    let label = |values: &[String], skip: Option<usize>| -> String {
+        let parts: Vec<String> = param_names
+            .iter()
+            .zip(values)
+            .enumerate()
+            .filter(|(k, _)| Some(*k) != skip)
+            .map(|(_, (n, v))| format!("{n}={v}"))
+            .collect();
+        if parts.is_empty() {
+            "mean ± SE".into()
+        } else {
+            parts.join(", ")
+        }
+    };
+    for pop in pops.iter().map(|p| &p.0) {
+        let mine: Vec<&FitPlot> = fits.iter().filter(|f| &f.pop == pop).collect();
+        if mine.is_empty() {
+            continue;
+        }
+        let x_name = plan
+            .params
+            .iter()
+            .find(|(_, path)| path.ends_with(".aspect_ratio") && path.contains(&format!(".{pop}.")))
+            .map_or(format!("a_{pop}"), |p| p.0.clone());
+        let mut chart = Chart::new(format!(
+            "periphery_fraction_{pop} against {x_name} ({})",
+            at.map_or("last frame".into(), |t| format!("t/T = {t}"))
+        ))
+        .x_axis(format!("aspect ratio of {pop} ({x_name})"), Scale::Linear)
+        .y_axis(format!("periphery fraction of {pop}"), Scale::Linear);
+        for (i, f) in mine.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            let name = if f.family.is_empty() {
+                "mean ± SE".to_string()
+            } else {
+                f.family.clone()
+            };
+            chart = with_errors(chart, &name, &f.points, color, Marker::ALL[i % 5], false);
+            if let Some(fit) = f.fit {
+                let (x0, x1) = f
+                    .points
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                        (a.min(p.0), b.max(p.0))
+                    });
+                chart = chart.series(
+                    Series::line(fit_label(&fit), fit.points(x0, x1, 2))
+                        .with_color(color)
+                        .dashed(),
+                );
+            }
+        }
+        save_chart(
+            &chart,
+            out,
+            &format!("periphery_fit_{pop}.png"),
+            &mut report,
+        );
+    }
+    let numeric_param =
+        (0..param_names.len()).find(|&k| groups.iter().all(|g| numeric(&g.values[k]).is_some()));
+    for (column, figure) in [
+        ("heterozygosity", "Fig. 5D–E"),
+        ("correlation_length", "Fig. 5G"),
+        ("tracer_depth", "Fig. 6B"),
+    ] {
+        if !columns.iter().any(|c| c == column) {
+            continue;
+        }
+        let Some(xk) = numeric_param else {
+            report.notes.push(format!(
+                "no plot of {column}: no parameter with numeric values for its x axis"
+            ));
+            continue;
+        };
+        let mut lines: Vec<(String, Vec<Point>)> = Vec::new();
+        for (gi, g) in groups.iter().enumerate() {
+            let (Some(m), se, _) = value_at(gi, column, None) else {
+                continue;
+            };
+            let x = numeric(&g.values[xk]).unwrap_or(f64::NAN);
+            let name = label(&g.values, Some(xk));
+            match lines.iter_mut().find(|l| l.0 == name) {
+                Some(l) => l.1.push((x, m, se)),
+                None => lines.push((name, vec![(x, m, se)])),
+            }
+        }
+        if lines.is_empty() {
+            continue;
+        }
+        let mut chart = Chart::new(format!("{column} at the last frame ({figure})"))
+            .x_axis(param_names[xk].clone(), Scale::Linear)
+            .y_axis(column, Scale::Linear);
+        for (i, (name, pts)) in lines.iter_mut().enumerate() {
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            chart = with_errors(
+                chart,
+                name,
+                pts,
+                PALETTE[i % PALETTE.len()],
+                Marker::ALL[i % 5],
+                true,
+            );
+        }
+        save_chart(&chart, out, &format!("{column}.png"), &mut report);
+    }
+    let mut series_columns: Vec<String> = Vec::new();
+    for (pop, _) in &pops {
+        series_columns.push(format!("periphery_fraction_{pop}"));
+        series_columns.push(format!("periphery_excess_{pop}"));
+    }
+    series_columns.extend(["radial_order".to_string(), "heterozygosity".to_string()]);
+    series_columns.retain(|c| columns.contains(c));
+    if groups.len() > MAX_LINES {
+        report.notes.push(format!(
+            "no time-series plots: {} parameter sets are more lines than a plot can show ({MAX_LINES}); timeseries.csv has them",
+            groups.len()
+        ));
+    } else {
+        for column in &series_columns {
+            let mut chart = Chart::new(format!("{column}, mean over seeds"))
+                .x_axis("t/T", Scale::Linear)
+                .y_axis(column.clone(), Scale::Linear);
+            let mut any = false;
+            for (gi, (g, by_frame)) in groups.iter().zip(&grid).enumerate() {
+                let pts: Vec<(f64, f64)> = by_frame
+                    .iter()
+                    .filter_map(|(&f, rows)| {
+                        let xs: Vec<f64> = rows
+                            .iter()
+                            .filter_map(|&(i, r)| {
+                                let t = &members[i].table;
+                                t.col(column).and_then(|j| t.rows[r][j])
+                            })
+                            .collect();
+                        let (m, _) = mean_se(&xs);
+                        m.map(|m| (f as f64 * members[rows[0].0].interval, m))
+                    })
+                    .collect();
+                any |= !pts.is_empty();
+                chart = chart.series(
+                    Series::line(label(&g.values, None).replace("mean ± SE", "mean"), pts)
+                        .with_color(PALETTE[gi % PALETTE.len()]),
+                );
+            }
+            if any {
+                save_chart(
+                    &chart,
+                    out,
+                    &format!("timeseries_{column}.png"),
+                    &mut report,
+                );
+            }
+        }
+    }
     report.members = members.len();
     report.groups = groups.len();
     Ok(report)
+}
+
+/// Most lines in one time-series plot.
+const MAX_LINES: usize = 10;
+
+/// A plotted mean: `(x, mean, standard error)`.
+type Point = (f64, f64, Option<f64>);
+
+/// One fitted family of points for the periphery plot.
+struct FitPlot {
+    family: String,
+    pop: String,
+    /// `(aspect ratio, mean, standard error)`.
+    points: Vec<Point>,
+    fit: Option<Fit>,
+}
+
+/// The number a parameter value (RON text) stands for.
+fn numeric(v: &str) -> Option<f64> {
+    crate::sweep::tree::parse_value(v)
+        .ok()
+        .and_then(|n| n.as_f64())
+}
+
+fn fit_label(f: &Fit) -> String {
+    let r2 = if f.r2.is_finite() {
+        format!(", R² = {:.3}", f.r2)
+    } else {
+        String::new()
+    };
+    format!("fit: {:.4} a + {:.4}{r2}", f.slope, f.intercept)
+}
+
+/// Add the means `(x, mean, se)` as a series with markers, and their
+/// standard errors as bars (one unnamed series, broken between bars).
+fn with_errors(
+    chart: Chart,
+    name: &str,
+    points: &[Point],
+    color: crate::draw::Rgba,
+    marker: Marker,
+    line: bool,
+) -> Chart {
+    let means: Vec<(f64, f64)> = points.iter().map(|p| (p.0, p.1)).collect();
+    let s = Series::line(name, means)
+        .with_marker(marker)
+        .with_color(color);
+    let chart = chart.series(if line { s } else { s.without_line() });
+    let mut bars = Vec::new();
+    for &(x, m, se) in points {
+        if let Some(se) = se.filter(|se| *se > 0.0) {
+            bars.extend([(x, m - se), (x, m + se), (f64::NAN, f64::NAN)]);
+        }
+    }
+    if bars.is_empty() {
+        chart
+    } else {
+        chart.series(Series::line("", bars).with_color(color).with_width(1.5))
+    }
+}
+
+fn save_chart(chart: &Chart, out: &Path, name: &str, report: &mut CollectReport) {
+    match chart.save(&out.join(name)) {
+        Ok(()) => report.files.push(name.to_string()),
+        Err(e) => report.notes.push(format!("plot {name} not drawn: {e}")),
+    }
 }

@@ -476,6 +476,25 @@ fn collect_gives_means_standard_errors_and_the_periphery_fit() {
     let cl = read_csv(&out.join("correlation_length.csv"));
     close(num(&cl[1], "mean"), 1.2, "λ at a_B = 6");
     assert_eq!(get(&cl[1], "se"), "0");
+    // A plot for each: PNG files, listed in the report.
+    for plot in [
+        "periphery_fit_B.png",
+        "correlation_length.png",
+        "timeseries_periphery_fraction_B.png",
+        "timeseries_periphery_excess_B.png",
+    ] {
+        let bytes = std::fs::read(out.join(plot)).unwrap_or_else(|e| panic!("{plot}: {e}"));
+        assert_eq!(&bytes[1..4], b"PNG", "{plot}");
+        assert!(
+            report.files.iter().any(|f| f == plot),
+            "{plot} in {:?}",
+            report.files
+        );
+    }
+    assert!(
+        !out.join("heterozygosity.png").exists(),
+        "no column, no plot"
+    );
 }
 
 /// Whether a Slurm cluster answers here (`.ci/slurm-up` starts one).
