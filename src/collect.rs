@@ -444,6 +444,7 @@ pub fn collect(dir: &Path, out: &Path, at: Option<f64>) -> Result<CollectReport,
                 let fit = linear_fit(&pts);
                 if *col == prefix {
                     fits.push(FitPlot {
+                        x_name: plan.params[x_param].0.clone(),
                         family: key.join(", "),
                         pop: pop.clone(),
                         points: shown,
@@ -537,11 +538,7 @@ pub fn collect(dir: &Path, out: &Path, at: Option<f64>) -> Result<CollectReport,
         if mine.is_empty() {
             continue;
         }
-        let x_name = plan
-            .params
-            .iter()
-            .find(|(_, path)| path.ends_with(".aspect_ratio") && path.contains(&format!(".{pop}.")))
-            .map_or(format!("a_{pop}"), |p| p.0.clone());
+        let x_name = &mine[0].x_name;
         let mut chart = Chart::new(format!(
             "periphery_fraction_{pop} against {x_name} ({})",
             at.map_or("last frame".into(), |t| format!("t/T = {t}"))
@@ -686,6 +683,9 @@ type Point = (f64, f64, Option<f64>);
 
 /// One fitted family of points for the periphery plot.
 struct FitPlot {
+    /// The parameter on the x axis.
+    x_name: String,
+    /// The other parameters' values.
     family: String,
     pop: String,
     /// `(aspect ratio, mean, standard error)`.
