@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 
+pub mod accuracy;
 pub mod bench;
 pub mod chart;
 pub mod collect;
@@ -11,6 +12,7 @@ pub mod engine;
 pub mod geometry;
 pub mod growth;
 pub mod integrate;
+pub mod lineage;
 pub mod measure;
 pub mod mechanics;
 pub mod neighbour_list;
@@ -25,6 +27,7 @@ pub mod progress;
 pub mod render;
 pub mod run;
 pub mod scenario;
+pub mod stability;
 pub mod sweep;
 
 /// Scenario plugins. They live in the top-level `plugins/` folder so that the

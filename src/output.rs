@@ -321,6 +321,13 @@ pub fn write_frame_files(
                 &extra,
                 &packed,
             )?;
+            if let Some(p) = &pictures {
+                let t = record.columns.iter().find_map(|(n, v)| match v {
+                    Value::Float(t) if n == "t_over_T" => Some(*t),
+                    _ => None,
+                });
+                crate::render::write_auto_pictures(p, &out.dir, frame.index, t)?;
+            }
         }
         for (folder, text) in &tables.tables {
             let dir = out.dir.join(folder);
@@ -328,16 +335,6 @@ pub fn write_frame_files(
                 .map_err(|e| format!("creating {}: {e}", dir.display()))?;
             let path = dir.join(format!("frame_{:05}.csv", frame.index));
             std::fs::write(&path, text).map_err(|e| format!("writing {}: {e}", path.display()))?;
-        }
-        // Pictures after the snapshot and the measurements' tables they may draw from.
-        if frame.snapshot
-            && let Some(p) = &pictures
-        {
-            let t = record.columns.iter().find_map(|(n, v)| match v {
-                Value::Float(t) if n == "t_over_T" => Some(*t),
-                _ => None,
-            });
-            crate::render::write_auto_pictures(p, &out.dir, frame.index, t)?;
         }
         Ok(())
     })();
@@ -374,6 +371,7 @@ pub fn write_timing_row(world: &mut World) {
         ("wall_s".into(), Value::Float(wall)),
         ("steps".into(), Value::Int(times.steps)),
         ("force_evaluations".into(), Value::Int(times.evaluations)),
+        ("rejected_steps".into(), Value::Int(times.rejected)),
         ("steps_per_s".into(), Value::Float(per_s(times.steps))),
         (
             "cell_steps_per_s".into(),

@@ -554,11 +554,11 @@ impl ScenarioSettings {
                 si,
             )?;
         }
-        self.measurements
-            .validate(self.populations.iter().any(|p| p.passive))?;
         if let Some(p) = &o.pictures {
             p.validate(&self.populations)?;
         }
+        self.measurements
+            .validate(self.populations.iter().any(|p| p.passive))?;
         Ok(())
     }
 
