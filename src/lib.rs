@@ -4,6 +4,7 @@
 pub mod accuracy;
 pub mod bench;
 pub mod chart;
+pub mod collect;
 pub mod components;
 pub mod correlation;
 pub mod draw;
@@ -27,6 +28,7 @@ pub mod render;
 pub mod run;
 pub mod scenario;
 pub mod stability;
+pub mod sweep;
 
 /// Scenario plugins. They live in the top-level `plugins/` folder so that the
 /// engine (everything else in this crate) visibly does not depend on them:

@@ -3,3 +3,4 @@ mod engine;
 mod measure;
 mod plugins;
 mod render;
+mod sweep;
