@@ -139,13 +139,10 @@ pub const COMPARED: [&str; 6] = [
 ];
 
 fn last_snapshot(dir: &Path) -> Option<PathBuf> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("snapshots"))
+    crate::render::snapshot_files(dir)
         .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
-        .collect();
-    files.sort();
-    files.pop()
+        .pop()
+        .map(|(_, p)| p)
 }
 
 fn read_cells(path: &Path) -> Result<HashMap<u64, (f64, f64, f64)>, RunError> {

@@ -306,20 +306,7 @@ pub fn analyse(run_dir: &Path, opts: &LineageOptions) -> Result<LineageSummary, 
     }
     let times = frame_times(&run_dir.join("observables.csv"))?;
     let snap_dir = run_dir.join("snapshots");
-    let mut snaps: Vec<(u64, PathBuf)> = std::fs::read_dir(&snap_dir)
-        .map_err(|e| io(&snap_dir, e))?
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let k = name
-                .strip_prefix("frame_")?
-                .strip_suffix(".csv")?
-                .parse()
-                .ok()?;
-            Some((k, e.path()))
-        })
-        .collect();
-    snaps.sort();
+    let snaps = crate::render::snapshot_files(run_dir)?;
     if snaps.len() < 2 {
         return Err(RunError::Input(format!(
             "{}: lineage needs at least two snapshots (found {}); set output.snapshot_interval",

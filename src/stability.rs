@@ -115,12 +115,7 @@ fn run_file(
 }
 
 fn snapshot_with(dir: &Path, cells: usize) -> Option<(PathBuf, usize)> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("snapshots"))
-        .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .collect();
-    files.sort();
-    for f in files {
+    for (_, f) in crate::render::snapshot_files(dir).ok()? {
         let n = std::fs::read_to_string(&f)
             .ok()?
             .lines()
