@@ -305,11 +305,6 @@ pub struct AccuracyReport {
     pub spread: BTreeMap<String, (f64, f64, usize)>,
 }
 
-/// The physics width `d` of the scenario (to express errors in `d`).
-fn width_of(path: &Path, registry: &PluginRegistry) -> Result<f64, RunError> {
-    Ok(Scenario::load(path, registry)?.settings.physics.width)
-}
-
 /// Run the comparison for the scenario at `path` and write `accuracy.csv`
 /// and `band.csv` into `opts.out`.
 pub fn compare(
@@ -332,7 +327,7 @@ pub fn compare(
     let base = Scenario::load(path, registry)?;
     let dt0 = base.settings.stepper.dt();
     let seed0 = opts.seed.unwrap_or(base.settings.seed);
-    let d = width_of(path, registry)?;
+    let d = base.settings.physics.width;
     let reference = opts.reference.clone().unwrap_or(Rung {
         method: "heun".into(),
         dt: Some(dt0),

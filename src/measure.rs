@@ -79,6 +79,24 @@ pub enum Neighbours {
     AuthorsRadius,
 }
 
+impl Neighbours {
+    /// The centre-distance radius in `d` (`None` for contacts), given the
+    /// mean division length of all populations in `d`.
+    pub fn radius(&self, mean_length: f64) -> Option<f64> {
+        match *self {
+            Neighbours::Contacts => None,
+            Neighbours::Within(r) => Some(r),
+            Neighbours::AuthorsRadius => Some(0.375 * mean_length),
+        }
+    }
+}
+
+/// The mean division length of all populations, in units of `d`.
+pub fn mean_length(populations: &Populations, d: f64) -> f64 {
+    let list = &populations.list;
+    list.iter().map(|p| p.division_length).sum::<f64>() / list.len().max(1) as f64 / d
+}
+
 /// `radial_order`: global, per population, local `s_r` and the profile.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -317,9 +335,9 @@ impl MeasurementsSpec {
             n.spacing.get_or_insert(0.5 * r);
         }
         if let Some(h) = &mut self.heterozygosity
-            && h.neighbours == Neighbours::AuthorsRadius
+            && let Some(r) = h.neighbours.radius(mean_length)
         {
-            h.neighbours = Neighbours::Within(0.375 * mean_length);
+            h.neighbours = Neighbours::Within(r);
         }
     }
 }
@@ -715,16 +733,12 @@ fn heterozygosity_system(
         return;
     }
     let s = &frame.state;
+    let d = physics.width;
     let within;
-    let pairs = match spec.neighbours {
-        Neighbours::Contacts => &frame.contacts.pairs,
-        Neighbours::Within(r) => {
-            within = pairs_within(&s.pos, r * physics.width);
-            &within
-        }
-        Neighbours::AuthorsRadius => {
-            let mean = pops.iter().map(|p| p.division_length).sum::<f64>() / pops.len() as f64;
-            within = pairs_within(&s.pos, 0.375 * mean);
+    let pairs = match spec.neighbours.radius(mean_length(&populations, d)) {
+        None => &frame.contacts.pairs,
+        Some(r) => {
+            within = pairs_within(&s.pos, r * d);
             &within
         }
     };
@@ -894,6 +908,7 @@ fn nematic_system(
     frame: Res<FrameCells>,
     info: Res<FrameInfo>,
     physics: Res<Physics>,
+    populations: Res<Populations>,
     mut record: ResMut<FrameRecord>,
     mut tables: ResMut<FrameTables>,
 ) {
@@ -905,9 +920,9 @@ fn nematic_system(
         return;
     }
     let d = physics.width;
-    // Resolved by `add_measurements` (the fallback only for a world without populations).
-    let radius = spec.radius.unwrap_or(5.0) * d;
-    let spacing = spec.spacing.unwrap_or(0.5 * radius / d) * d;
+    // The defaults `MeasurementsSpec::resolve` writes into run.ron.
+    let radius = spec.radius.unwrap_or(0.75 * mean_length(&populations, d)) * d;
+    let spacing = spec.spacing.map_or(0.5 * radius, |h| h * d);
     let s = &frame.state;
     let field = nematic_field(&s.pos, &s.theta, radius, spacing, spec.min_cells);
     record.push("nematic_order", field.mean_order());
@@ -993,17 +1008,6 @@ fn correlation_system(
 /// Add the core observables and every measurement `spec` asks for, in the
 /// column order of the table in this module's documentation.
 pub fn add_measurements(app: &mut App, spec: &MeasurementsSpec) {
-    let mut spec = spec.clone();
-    let world = app.world();
-    if let (Some(pops), Some(physics)) = (
-        world.get_resource::<Populations>(),
-        world.get_resource::<Physics>(),
-    ) && !pops.list.is_empty()
-    {
-        let mean =
-            pops.list.iter().map(|p| p.division_length).sum::<f64>() / pops.list.len() as f64;
-        spec.resolve(mean / physics.width);
-    }
     app.insert_resource(ActiveMeasurements(spec.clone()))
         .init_resource::<FrameBoundary>();
     add_measurement(app, record_core_observables);
