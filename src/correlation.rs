@@ -52,22 +52,9 @@ impl Correlation {
                     .map(|c| (self.centre(k), c.ln()))
             })
             .collect();
-        let slope = fit_slope(&pts)?;
+        let slope = crate::chart::linear_fit(&pts)?.slope;
         (slope < 0.0).then(|| -1.0 / slope)
     }
-}
-
-/// Least-squares slope of `y` on `x`; `None` with fewer than two distinct `x`.
-pub fn fit_slope(pts: &[(f64, f64)]) -> Option<f64> {
-    if pts.len() < 2 {
-        return None;
-    }
-    let n = pts.len() as f64;
-    let mx = pts.iter().map(|p| p.0).sum::<f64>() / n;
-    let my = pts.iter().map(|p| p.1).sum::<f64>() / n;
-    let sxx: f64 = pts.iter().map(|p| (p.0 - mx).powi(2)).sum();
-    let sxy: f64 = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
-    (sxx > 0.0).then(|| sxy / sxx)
 }
 
 /// `C(r/R)` of cells at `pos` in populations `pop`, with `bins` bins on `[0, 1]`.
