@@ -39,6 +39,10 @@ impl ScenarioPlugin for SavedCells {
 /// One benchmark measurement.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BenchRow {
+    /// The stepper, `name:dt`.
+    pub stepper: String,
+    /// Force evaluations per step.
+    pub evaluations_per_step: f64,
     /// Cells at the start of the timed steps.
     pub cells: usize,
     /// Threads.
@@ -145,13 +149,14 @@ pub fn grow_colonies(
 /// Time `min_seconds` (at least `min_steps` steps) of full steps from `cells` on `threads` threads.
 pub fn time_steps(
     cells: &[SavedCell],
+    stepper: &crate::scenario::StepperSpec,
     threads: usize,
     min_steps: u64,
     min_seconds: f64,
 ) -> Result<BenchRow, RunError> {
     let text = scenario_text(
         1e4,
-        "Euler(dt: 0.005)",
+        &crate::scenario::to_ron(stepper),
         &format!(
             "saved_cells(cells: {})",
             crate::scenario::to_ron(&cells.to_vec())
@@ -224,6 +229,8 @@ pub fn time_steps(
     let mut contacts = 0usize;
     crate::mechanics::for_each_contact(grid, &law, |_, _, _| contacts += 2);
     Ok(BenchRow {
+        stepper: format!("{}:{}", stepper.name(), stepper.dt()),
+        evaluations_per_step: t.evaluations as f64 / t.steps.max(1) as f64,
         cells: cells.len(),
         threads,
         steps,
@@ -246,14 +253,16 @@ pub fn time_steps(
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{}",
+            self.stepper,
+            self.evaluations_per_step,
             self.cells,
             self.threads,
             self.steps,

@@ -84,6 +84,10 @@ enum Command {
         /// Least wall seconds per measurement.
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
+        /// Steppers to time, comma-separated `name:dt` (names: euler, heun,
+        /// rkc, adaptive-heun).
+        #[arg(long, value_delimiter = ',', default_value = "euler:0.005")]
+        steppers: Vec<String>,
     },
     /// Run a sweep: every member of a sweep file (a base scenario, the
     /// settings to vary and the seeds), here or as a Slurm job array.
@@ -415,7 +419,8 @@ fn main() -> ExitCode {
             threads,
             min_steps,
             min_seconds,
-        }) => bench(cells, threads, *min_steps, *min_seconds),
+            steppers,
+        }) => bench(cells, threads, *min_steps, *min_seconds, steppers),
         Some(Command::Sweep(args)) => sweep(args, cli.quiet),
         Some(Command::Collect(args)) => collect(args, cli.quiet),
         Some(Command::Accuracy {
@@ -559,7 +564,26 @@ fn bench(
     threads: &[usize],
     min_steps: u64,
     min_seconds: f64,
+    steppers: &[String],
 ) -> Result<ExitCode, RunError> {
+    let mut specs = Vec::new();
+    for s in steppers {
+        let spec = s
+            .split_once(':')
+            .and_then(|(name, dt)| {
+                let dt: f64 = dt
+                    .parse()
+                    .ok()
+                    .filter(|v: &f64| v.is_finite() && *v > 0.0)?;
+                colony::scenario::StepperSpec::from_name(name, dt, None)
+            })
+            .ok_or_else(|| {
+                RunError::Input(format!(
+                    "bench: --steppers {s:?}: write name:dt, e.g. euler:0.005 or rkc:0.2"
+                ))
+            })?;
+        specs.push(spec);
+    }
     let mut sizes = cells.to_vec();
     sizes.sort_unstable();
     sizes.dedup();
@@ -574,8 +598,10 @@ fn bench(
     println!("{}", colony::bench::BENCH_HEADER);
     for cells in &colonies {
         for &t in threads {
-            let row = colony::bench::time_steps(cells, t, min_steps, min_seconds)?;
-            println!("{}", row.csv());
+            for spec in &specs {
+                let row = colony::bench::time_steps(cells, spec, t, min_steps, min_seconds)?;
+                println!("{}", row.csv());
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -1305,3 +1305,42 @@ fn stability_finds_where_euler_breaks_down_and_rkc_does_not() {
     assert!(s.int(euler, "cells") >= 60);
     assert_chart(&out, "stability", &["euler, 60 cells", "rkc, 60 cells"]);
 }
+
+// ----------------------------------------------------------------- benchmark smoke
+
+#[test]
+fn bench_smoke_times_every_stepper_and_thread_count() {
+    let o = colony([
+        "bench",
+        "--cells",
+        "60",
+        "--threads",
+        "1,2",
+        "--min-steps",
+        "2",
+        "--min-seconds",
+        "0",
+        "--steppers",
+        "euler:0.005,rkc:0.2",
+    ]);
+    assert_success(&o, "colony bench");
+    let text = String::from_utf8(o.stdout).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 4, "{text}");
+    for r in &rows {
+        assert_eq!(r.len(), header.len());
+        assert!(r[col("cell_steps_per_s")].parse::<f64>().unwrap() > 0.0);
+        assert!(r[col("cells")].parse::<usize>().unwrap() >= 60);
+        let evals: f64 = r[col("evaluations_per_step")].parse().unwrap();
+        match r[col("stepper")] {
+            "euler:0.005" => assert_eq!(evals, 1.0),
+            "rkc:0.2" => assert!(evals >= 2.0, "{evals}"),
+            other => panic!("unexpected stepper {other}"),
+        }
+    }
+    let o = colony(["bench", "--cells", "60", "--steppers", "euler"]);
+    assert_input_error(&o, &["--steppers", "name:dt"]);
+}
