@@ -666,10 +666,10 @@ fn radial_order_system(
     let spec = spec.0.radial_order.as_ref().expect("added with its spec");
     let pops = &populations.list;
     if !spec.at.due(&info) {
-        record.push("radial_order", Value::Missing);
-        for p in pops {
-            record.push(format!("radial_order_{}", p.name), Value::Missing);
-        }
+        record.push_missing(
+            std::iter::once("radial_order".to_string())
+                .chain(pops.iter().map(|p| format!("radial_order_{}", p.name))),
+        );
         return;
     }
     let s = &frame.state;
@@ -914,9 +914,7 @@ fn nematic_system(
 ) {
     let spec = spec.0.nematic.as_ref().expect("added with its spec");
     if !spec.at.due(&info) || frame.state.is_empty() {
-        record.push("nematic_order", Value::Missing);
-        record.push("defects_plus", Value::Missing);
-        record.push("defects_minus", Value::Missing);
+        record.push_missing(["nematic_order", "defects_plus", "defects_minus"]);
         return;
     }
     let d = physics.width;
@@ -962,8 +960,7 @@ fn nematic_system(
         }
         tables.tables.push(("defects".into(), text));
     } else {
-        record.push("defects_plus", Value::Missing);
-        record.push("defects_minus", Value::Missing);
+        record.push_missing(["defects_plus", "defects_minus"]);
     }
 }
 
@@ -977,8 +974,7 @@ fn correlation_system(
 ) {
     let spec = spec.0.correlation.as_ref().expect("added with its spec");
     if !spec.at.due(&info) || frame.state.is_empty() {
-        record.push("correlation_length", Value::Missing);
-        record.push("correlation_length_d", Value::Missing);
+        record.push_missing(["correlation_length", "correlation_length_d"]);
         return;
     }
     let s = &frame.state;

@@ -57,6 +57,13 @@ impl FrameRecord {
     pub fn push(&mut self, name: impl Into<String>, value: impl Into<Value>) {
         self.columns.push((name.into(), value.into()));
     }
+
+    /// Append empty columns: a measurement that does not run this frame.
+    pub fn push_missing<S: Into<String>>(&mut self, names: impl IntoIterator<Item = S>) {
+        for n in names {
+            self.push(n, Value::Missing);
+        }
+    }
 }
 
 impl From<f64> for Value {
