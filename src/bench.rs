@@ -1,11 +1,20 @@
 //! `colony bench`: cell-steps per second of a full step at several colony
 //! sizes and thread counts, with the time split by stage.
 //!
-//! A colony of the paper's kind (aspect ratios 2 and 10, well-mixed droplet)
-//! is grown once with a 40× shorter division time and the RKC stepper (so
-//! it takes minutes, not days); its cells are saved at each requested size,
-//! and each size is then stepped from that saved state with the real
-//! parameters and forward Euler at the paper's step.
+//! The colonies come from one of two places:
+//! - grown here: a colony of the paper's kind (aspect ratios 2 and 10,
+//!   well-mixed droplet) is grown once with a 40× shorter division time and
+//!   the RKC stepper (so it takes minutes, not days), and its cells are saved
+//!   at each requested size. Fast growth over-compresses colonies beyond
+//!   about 1,000 cells;
+//! - a finished run's snapshots (`--from RUN_DIR`): for each requested size
+//!   the first snapshot with at least that many cells. A run grown at the
+//!   paper's rate gives the paper's contact density at every size.
+//!
+//! Each colony is then stepped with the real parameters and each stepper.
+//! After the timed steps, the bare force kernel (only the contact loop over
+//! the neighbour list's packed pairs) is timed on the same data, so the
+//! table shows what the rest of the step costs on top of it.
 
 use crate::components::{Length, Orientation, Population, Position};
 use crate::engine::{CellCount, SimStep, StageTimes};
@@ -34,6 +43,75 @@ impl ScenarioPlugin for SavedCells {
         }
         Ok(())
     }
+}
+
+/// Where a benchmark colony's cells come from.
+#[derive(Clone, Debug)]
+pub enum Colony {
+    /// Cells saved while growing.
+    Saved(Vec<SavedCell>),
+    /// A snapshot file of a run.
+    Snapshot(std::path::PathBuf),
+}
+
+impl Colony {
+    fn plugin(&self) -> String {
+        match self {
+            Colony::Saved(cells) => {
+                format!("saved_cells(cells: {})", crate::scenario::to_ron(cells))
+            }
+            Colony::Snapshot(path) => format!(
+                "cells_from_file(path: {}, keep_ids: false)",
+                crate::scenario::to_ron(&path.display().to_string())
+            ),
+        }
+    }
+}
+
+/// For each size of `sizes`, the first snapshot of `run_dir` (by frame)
+/// with at least that many cells, with its cell count; an error names the
+/// largest snapshot when a size is beyond all of them.
+pub fn snapshots_for(
+    run_dir: &std::path::Path,
+    sizes: &[usize],
+) -> Result<Vec<(std::path::PathBuf, usize)>, RunError> {
+    let dir = run_dir.join("snapshots");
+    // Absolute, since the benchmark's scenario has no folder of its own.
+    let dir = dir.canonicalize().unwrap_or(dir);
+    let entries = std::fs::read_dir(&dir).map_err(|e| {
+        RunError::Input(format!(
+            "bench --from: cannot read {}: {e} (give a run's output folder)",
+            dir.display()
+        ))
+    })?;
+    let mut files: Vec<std::path::PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+        .collect();
+    files.sort();
+    let mut counted = Vec::new();
+    for f in files {
+        let text = std::fs::read_to_string(&f)
+            .map_err(|e| RunError::Input(format!("bench --from: {}: {e}", f.display())))?;
+        let n = text.lines().count().saturating_sub(1);
+        counted.push((f, n));
+    }
+    sizes
+        .iter()
+        .map(|&n| {
+            counted
+                .iter()
+                .find(|(_, c)| *c >= n)
+                .cloned()
+                .ok_or_else(|| {
+                    RunError::Input(format!(
+                        "bench --from: no snapshot of {} has {n} cells (the largest has {})",
+                        run_dir.display(),
+                        counted.iter().map(|c| c.1).max().unwrap_or(0)
+                    ))
+                })
+        })
+        .collect()
 }
 
 /// One benchmark measurement.
@@ -68,6 +146,12 @@ pub struct BenchRow {
     pub listed_per_cell: f64,
     /// Neighbour-list rebuilds during the timed steps.
     pub rebuilds: u64,
+    /// Wall seconds of one bare force-kernel evaluation on the same packed
+    /// data and threads (the contact loop over the listed pairs only).
+    pub kernel_s: f64,
+    /// Wall seconds per force evaluation of the full step, over `kernel_s`
+    /// (1 would mean everything but the contact loop is free).
+    pub full_over_kernel: f64,
 }
 
 fn scenario_text(division_time: f64, stepper: &str, extra: &str) -> String {
@@ -113,7 +197,7 @@ pub fn grow_colonies(
     sizes: &[usize],
     threads: usize,
     log: impl Fn(&str),
-) -> Result<Vec<Vec<SavedCell>>, RunError> {
+) -> Result<Vec<Colony>, RunError> {
     let mut s = load(&scenario_text(
         FAST_DIVISION_TIME,
         GROWTH_STEPPER,
@@ -141,27 +225,20 @@ pub fn grow_colonies(
             start.elapsed().as_secs_f64(),
             world.resource::<SimClock>().t / FAST_DIVISION_TIME
         ));
-        saved.push(cells);
+        saved.push(Colony::Saved(cells));
     }
     Ok(saved)
 }
 
 /// Time `min_seconds` (at least `min_steps` steps) of full steps from `cells` on `threads` threads.
 pub fn time_steps(
-    cells: &[SavedCell],
+    colony: &Colony,
     stepper: &crate::scenario::StepperSpec,
     threads: usize,
     min_steps: u64,
     min_seconds: f64,
 ) -> Result<BenchRow, RunError> {
-    let text = scenario_text(
-        1e4,
-        &crate::scenario::to_ron(stepper),
-        &format!(
-            "saved_cells(cells: {})",
-            crate::scenario::to_ron(&cells.to_vec())
-        ),
-    );
+    let text = scenario_text(1e4, &crate::scenario::to_ron(stepper), &colony.plugin());
     let mut s = load(&text)?;
     let mut app = build_app(&mut s, threads)?;
     let world = app.world_mut();
@@ -187,6 +264,9 @@ pub fn time_steps(
     }
     let t = world.resource::<StageTimes>().clone();
     let share = |d: std::time::Duration| d.as_secs_f64() / wall;
+    let n_cells = world.resource::<CellCount>().0;
+    let kernel_s = time_kernel(world, min_steps, min_seconds / 3.0);
+    let evaluations = t.evaluations.max(1) as f64;
     // One frame's measurements on this colony, timed on its own (its files
     // go to a scratch folder).
     let scratch = std::env::temp_dir().join(format!("colony-bench-{}", std::process::id()));
@@ -196,6 +276,8 @@ pub fn time_steps(
     let frame_start = Instant::now();
     world.run_schedule(crate::engine::Observe);
     let frame_s = frame_start.elapsed().as_secs_f64();
+    world.remove_resource::<crate::output::RunOutput>();
+    let _ = std::fs::remove_dir_all(&scratch);
     let column = |name: &str| {
         world
             .resource::<crate::output::FrameRecord>()
@@ -231,7 +313,7 @@ pub fn time_steps(
     Ok(BenchRow {
         stepper: format!("{}:{}", stepper.name(), stepper.dt()),
         evaluations_per_step: t.evaluations as f64 / t.steps.max(1) as f64,
-        cells: cells.len(),
+        cells: n_cells,
         threads,
         steps,
         wall_s: wall,
@@ -249,18 +331,39 @@ pub fn time_steps(
         overlap,
         listed_per_cell: 2.0 * listed as f64 / n,
         rebuilds,
+        kernel_s,
+        full_over_kernel: wall / evaluations / kernel_s,
     })
 }
 
+/// Wall seconds of one bare force-kernel evaluation: the run's neighbour
+/// list, as the last step left it, evaluated over and over on the run's
+/// threads (at least `min_evals` times and `min_seconds`).
+fn time_kernel(world: &mut World, min_evals: u64, min_seconds: f64) -> f64 {
+    let law = world.resource::<crate::engine::Law>().0;
+    let mut out = crate::mechanics::ContactForces::default();
+    let list = world.resource::<crate::neighbour_list::NeighbourList>();
+    let pool = world.resource::<crate::engine::Workers>().pool.as_ref();
+    list.evaluate(&law, pool, &mut out); // sizes the buffers
+    let start = Instant::now();
+    let mut evals = 0u64;
+    while evals < min_evals.max(3) || start.elapsed().as_secs_f64() < min_seconds {
+        list.evaluate(&law, pool, &mut out);
+        evals += 1;
+    }
+    std::hint::black_box(&out);
+    start.elapsed().as_secs_f64() / evals as f64
+}
+
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -279,7 +382,9 @@ impl BenchRow {
             self.contacts_per_cell,
             self.overlap.0,
             self.overlap.1,
-            self.rebuilds
+            self.rebuilds,
+            self.kernel_s,
+            self.full_over_kernel
         )
     }
 }

@@ -88,6 +88,13 @@ enum Command {
         /// rkc, adaptive-heun).
         #[arg(long, value_delimiter = ',', default_value = "euler:0.005")]
         steppers: Vec<String>,
+        /// Take the colonies from a finished run's snapshots instead of
+        /// growing them: for each of --cells, the first snapshot with at
+        /// least that many cells (grow the run at the paper's rate, e.g.
+        /// `colony --scenario scenarios/droplet.ron --stepper rkc --dt 0.8`,
+        /// for the paper's contact density at every size).
+        #[arg(long, value_name = "RUN_DIR")]
+        from: Option<PathBuf>,
     },
     /// Run a sweep: every member of a sweep file (a base scenario, the
     /// settings to vary and the seeds), here or as a Slurm job array.
@@ -420,7 +427,15 @@ fn main() -> ExitCode {
             min_steps,
             min_seconds,
             steppers,
-        }) => bench(cells, threads, *min_steps, *min_seconds, steppers),
+            from,
+        }) => bench(
+            cells,
+            threads,
+            *min_steps,
+            *min_seconds,
+            steppers,
+            from.as_deref(),
+        ),
         Some(Command::Sweep(args)) => sweep(args, cli.quiet),
         Some(Command::Collect(args)) => collect(args, cli.quiet),
         Some(Command::Accuracy {
@@ -565,6 +580,7 @@ fn bench(
     min_steps: u64,
     min_seconds: f64,
     steppers: &[String],
+    from: Option<&std::path::Path>,
 ) -> Result<ExitCode, RunError> {
     let mut specs = Vec::new();
     for s in steppers {
@@ -587,14 +603,25 @@ fn bench(
     let mut sizes = cells.to_vec();
     sizes.sort_unstable();
     sizes.dedup();
-    if sizes.is_empty() || sizes[0] <= 50 || threads.contains(&0) {
+    let least = if from.is_some() { 1 } else { 51 };
+    if sizes.is_empty() || sizes[0] < least || threads.contains(&0) {
         return Err(RunError::Input(
             "bench: --cells must list sizes above 50 (the droplet's start) and --threads counts of at least 1".into(),
         ));
     }
-    let grow_threads = threads.iter().copied().max().unwrap_or(1);
-    let colonies =
-        colony::bench::grow_colonies(&sizes, grow_threads, |m| eprintln!("colony bench: {m}"))?;
+    let colonies = match from {
+        Some(run) => colony::bench::snapshots_for(run, &sizes)?
+            .into_iter()
+            .map(|(path, n)| {
+                eprintln!("colony bench: {n} cells from {}", path.display());
+                colony::bench::Colony::Snapshot(path)
+            })
+            .collect(),
+        None => {
+            let grow_threads = threads.iter().copied().max().unwrap_or(1);
+            colony::bench::grow_colonies(&sizes, grow_threads, |m| eprintln!("colony bench: {m}"))?
+        }
+    };
     println!("{}", colony::bench::BENCH_HEADER);
     for cells in &colonies {
         for &t in threads {

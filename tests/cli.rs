@@ -1344,3 +1344,45 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
     let o = colony(["bench", "--cells", "60", "--steppers", "euler"]);
     assert_input_error(&o, &["--steppers", "name:dt"]);
 }
+
+#[test]
+fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    assert_success(&run_smoke(&out, &[]), "smoke run");
+    let snaps: Vec<_> = std::fs::read_dir(out.join("snapshots")).unwrap().collect();
+    assert!(!snaps.is_empty());
+    let o = colony([
+        "bench".as_ref(),
+        "--from".as_ref(),
+        out.as_os_str(),
+        "--cells".as_ref(),
+        "20".as_ref(),
+        "--threads".as_ref(),
+        "1".as_ref(),
+        "--min-steps".as_ref(),
+        "3".as_ref(),
+        "--min-seconds".as_ref(),
+        "0".as_ref(),
+    ] as [&OsStr; 11]);
+    assert_success(&o, "colony bench --from");
+    let text = String::from_utf8(o.stdout).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
+    let row: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert!(row[col("cells")].parse::<usize>().unwrap() >= 20);
+    let kernel: f64 = row[col("kernel_s")].parse().unwrap();
+    let ratio: f64 = row[col("full_over_kernel")].parse().unwrap();
+    // A full step does the kernel's work and more.
+    assert!(kernel > 0.0 && ratio > 1.0, "{text}");
+    // A size beyond every snapshot is refused, naming the largest.
+    let o = colony([
+        "bench".as_ref(),
+        "--from".as_ref(),
+        out.as_os_str(),
+        "--cells".as_ref(),
+        "100000".as_ref(),
+    ] as [&OsStr; 5]);
+    assert_input_error(&o, &["no snapshot", "the largest has"]);
+}
