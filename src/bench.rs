@@ -68,13 +68,16 @@ impl Colony {
     }
 }
 
-/// For each size of `sizes`, the first snapshot of `run_dir` (by frame)
-/// with at least that many cells, with its cell count; an error names the
-/// largest snapshot when a size is beyond all of them.
-pub fn snapshots_for(
+/// The colonies of `run_dir`'s snapshots for `sizes`, each with a line
+/// saying where it came from: for each size the first snapshot (by frame)
+/// with at least that many cells. A size beyond every snapshot is an error,
+/// or with `tile`, copies of the largest snapshot side by side (separate
+/// colonies 10 d apart, each the real one), as many as the size needs.
+pub fn colonies_from(
     run_dir: &std::path::Path,
     sizes: &[usize],
-) -> Result<Vec<(std::path::PathBuf, usize)>, RunError> {
+    tile: bool,
+) -> Result<Vec<(Colony, String)>, RunError> {
     let dir = run_dir.join("snapshots");
     // Absolute, since the benchmark's scenario has no folder of its own.
     let dir = dir.canonicalize().unwrap_or(dir);
@@ -96,22 +99,88 @@ pub fn snapshots_for(
         let n = text.lines().count().saturating_sub(1);
         counted.push((f, n));
     }
+    let largest = counted.iter().max_by_key(|c| c.1).cloned();
     sizes
         .iter()
         .map(|&n| {
-            counted
-                .iter()
-                .find(|(_, c)| *c >= n)
-                .cloned()
-                .ok_or_else(|| {
-                    RunError::Input(format!(
-                        "bench --from: no snapshot of {} has {n} cells (the largest has {})",
-                        run_dir.display(),
-                        counted.iter().map(|c| c.1).max().unwrap_or(0)
+            if let Some((path, count)) = counted.iter().find(|(_, c)| *c >= n) {
+                return Ok((
+                    Colony::Snapshot(path.clone()),
+                    format!("{count} cells from {}", path.display()),
+                ));
+            }
+            match &largest {
+                Some((path, count)) if tile && *count > 0 => {
+                    let copies = n.div_ceil(*count);
+                    Ok((
+                        tiled(path, copies)?,
+                        format!(
+                            "{} cells: {copies} copies of the {count} of {}",
+                            copies * count,
+                            path.display()
+                        ),
                     ))
-                })
+                }
+                _ => Err(RunError::Input(format!(
+                    "bench --from: no snapshot of {} has {n} cells (the largest has {}; --tile reaches larger sizes with copies of it)",
+                    run_dir.display(),
+                    largest.as_ref().map_or(0, |c| c.1)
+                ))),
+            }
         })
         .collect()
+}
+
+/// `copies` copies of the cells of snapshot `path` on a square lattice,
+/// 10 d apart. Populations are matched by name to the benchmark's (A, B).
+pub fn tiled(path: &std::path::Path, copies: usize) -> Result<Colony, RunError> {
+    let name = path.display();
+    let bad = |e: String| RunError::Input(format!("bench --tile: {name}: {e}"));
+    let mut reader = csv::Reader::from_path(path).map_err(|e| bad(e.to_string()))?;
+    let headers = reader.headers().map_err(|e| bad(e.to_string()))?.clone();
+    let col = |c: &str| {
+        headers
+            .iter()
+            .position(|h| h == c)
+            .ok_or_else(|| bad(format!("no column `{c}`")))
+    };
+    let cols = [col("x")?, col("y")?, col("theta")?, col("length")?];
+    let pop_col = col("population")?;
+    let mut cells = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| bad(e.to_string()))?;
+        let mut v = [0.0; 4];
+        for (slot, &c) in v.iter_mut().zip(&cols) {
+            *slot = record
+                .get(c)
+                .and_then(|x| x.parse().ok())
+                .ok_or_else(|| bad(format!("row {}: not a number", cells.len() + 1)))?;
+        }
+        let pop = match record.get(pop_col) {
+            Some("A") => 0,
+            Some("B") => 1,
+            other => return Err(bad(format!("population {other:?} is not A or B"))),
+        };
+        cells.push((v[0], v[1], v[2], v[3], pop));
+    }
+    let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
+    for c in &cells {
+        let half = 0.5 * c.3 + 1.0;
+        lo = lo.min(DVec2::new(c.0 - half, c.1 - half));
+        hi = hi.max(DVec2::new(c.0 + half, c.1 + half));
+    }
+    let pitch = (hi - lo).max_element() + 10.0;
+    let side = (copies as f64).sqrt().ceil() as usize;
+    let mut out = Vec::with_capacity(cells.len() * copies);
+    for k in 0..copies {
+        let shift = pitch * DVec2::new((k % side) as f64, (k / side) as f64);
+        out.extend(
+            cells
+                .iter()
+                .map(|&(x, y, th, l, p)| (x + shift.x, y + shift.y, th, l, p)),
+        );
+    }
+    Ok(Colony::Saved(out))
 }
 
 /// One benchmark measurement.

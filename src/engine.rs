@@ -244,7 +244,7 @@ pub fn rebuild_neighbour_grid(
     cells: PackQuery,
     mut state: ResMut<CellState>,
     mut list: ResMut<NeighbourList>,
-    physics: Res<Physics>,
+    (physics, workers): (Res<Physics>, Res<Workers>),
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
     mut count: ResMut<CellCount>,
@@ -252,7 +252,7 @@ pub fn rebuild_neighbour_grid(
     let start = Instant::now();
     pack_cells(&cells, &mut state);
     count.0 = state.len();
-    if let Err(e) = list.update(&state, physics.width) {
+    if let Err(e) = list.update_on(&state, physics.width, workers.pool.as_ref()) {
         failure.0.get_or_insert(e.to_string());
     }
     times.grid += start.elapsed();

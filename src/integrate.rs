@@ -191,16 +191,32 @@ pub fn euler_update(
     forces: &ContactForces,
     dt: f64,
 ) -> f64 {
-    let mut max_move: f64 = 0.0;
     let friction = dynamics.physics.friction;
-    for i in 0..state.len() {
-        let (v, w) = motion(forces.force[i], forces.torque[i], state.len[i], friction);
-        max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * state.len[i]));
-        state.pos[i] += dt * v;
-        state.theta[i] += dt * w;
-        state.len[i] += dt * state.rate[i];
-    }
-    max_move
+    let n = state.len();
+    let chunk = crate::parallel::PASS_CHUNK;
+    let items = state
+        .pos
+        .chunks_mut(chunk)
+        .zip(state.theta.chunks_mut(chunk))
+        .zip(state.len.chunks_mut(chunk))
+        .zip(state.rate.chunks(chunk))
+        .zip(forces.force.chunks(chunk).zip(forces.torque.chunks(chunk)));
+    let pool = dynamics
+        .pool
+        .filter(|_| n >= crate::mechanics::parallel_min_cells());
+    crate::parallel::map_items(pool, items, |((((pos, theta), len), rate), (f, t))| {
+        let mut max_move: f64 = 0.0;
+        for i in 0..pos.len() {
+            let (v, w) = motion(f[i], t[i], len[i], friction);
+            max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * len[i]));
+            pos[i] += dt * v;
+            theta[i] += dt * w;
+            len[i] += dt * rate[i];
+        }
+        max_move
+    })
+    .into_iter()
+    .fold(0.0, f64::max)
 }
 
 impl Stepper for ForwardEuler {

@@ -19,6 +19,7 @@ pub mod neighbour_list;
 pub mod neighbours;
 pub mod nematic;
 pub mod output;
+pub mod parallel;
 pub mod params;
 pub mod periphery;
 pub mod placement;

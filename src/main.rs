@@ -95,6 +95,11 @@ enum Command {
         /// for the paper's contact density at every size).
         #[arg(long, value_name = "RUN_DIR")]
         from: Option<PathBuf>,
+        /// With --from: reach sizes beyond the run's largest snapshot with
+        /// copies of it side by side (separate colonies 10 d apart), for
+        /// the cost per step against N up to 10^5-10^6 cells.
+        #[arg(long, requires = "from")]
+        tile: bool,
     },
     /// Run a sweep: every member of a sweep file (a base scenario, the
     /// settings to vary and the seeds), here or as a Slurm job array.
@@ -428,13 +433,14 @@ fn main() -> ExitCode {
             min_seconds,
             steppers,
             from,
+            tile,
         }) => bench(
             cells,
             threads,
-            *min_steps,
-            *min_seconds,
+            (*min_steps, *min_seconds),
             steppers,
             from.as_deref(),
+            *tile,
         ),
         Some(Command::Sweep(args)) => sweep(args, cli.quiet),
         Some(Command::Collect(args)) => collect(args, cli.quiet),
@@ -577,10 +583,10 @@ fn main() -> ExitCode {
 fn bench(
     cells: &[usize],
     threads: &[usize],
-    min_steps: u64,
-    min_seconds: f64,
+    (min_steps, min_seconds): (u64, f64),
     steppers: &[String],
     from: Option<&std::path::Path>,
+    tile: bool,
 ) -> Result<ExitCode, RunError> {
     let mut specs = Vec::new();
     for s in steppers {
@@ -610,11 +616,11 @@ fn bench(
         ));
     }
     let colonies = match from {
-        Some(run) => colony::bench::snapshots_for(run, &sizes)?
+        Some(run) => colony::bench::colonies_from(run, &sizes, tile)?
             .into_iter()
-            .map(|(path, n)| {
-                eprintln!("colony bench: {n} cells from {}", path.display());
-                colony::bench::Colony::Snapshot(path)
+            .map(|(colony, what)| {
+                eprintln!("colony bench: {what}");
+                colony
             })
             .collect(),
         None => {

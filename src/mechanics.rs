@@ -317,22 +317,15 @@ impl ContactForces {
             .chunks_mut(KERNEL_CHUNK)
             .zip(self.chunks.iter_mut())
             .enumerate();
-        match pool {
-            Some(pool) if n >= parallel_min_cells() => {
-                pool.scope(|s| {
-                    for (c, (out, scratch)) in work {
-                        s.spawn(async move {
-                            chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
-                        });
-                    }
-                });
-            }
-            _ => {
-                for (c, (out, scratch)) in work {
-                    chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
-                }
-            }
-        }
+        // Chunks go to tasks in contiguous groups (crate::parallel), so a
+        // task's rods are near each other in the grid's sorted order.
+        crate::parallel::map_items(
+            pool.filter(|_| n >= parallel_min_cells()),
+            work,
+            |(c, (out, scratch))| {
+                chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
+            },
+        );
         self.max_overlap = 0.0;
         for scratch in &self.chunks[..chunks] {
             self.max_overlap = self.max_overlap.max(scratch.max_overlap);

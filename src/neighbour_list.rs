@@ -10,8 +10,12 @@
 //! apart cannot have come closer than `d`.
 
 use crate::geometry::closest_points_segments;
-use crate::mechanics::{Contact, ContactForces, ContactLaw, Partners, for_each_contact_in};
+use crate::mechanics::{
+    Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_in,
+    parallel_min_cells,
+};
 use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod};
+use crate::parallel::{PASS_CHUNK, map_items};
 use bevy_ecs::prelude::*;
 use bevy_tasks::TaskPool;
 
@@ -31,7 +35,6 @@ pub struct NeighbourList {
     start: Vec<u32>,
     partners: Vec<u32>,
     rods: Vec<Rod>,
-    near: Vec<u32>,
 }
 
 impl Default for NeighbourList {
@@ -52,44 +55,92 @@ impl NeighbourList {
             start: Vec::new(),
             partners: Vec::new(),
             rods: Vec::new(),
-            near: Vec::new(),
         }
     }
 
     /// Whether the list still holds every pair that can touch in `state`.
     pub fn is_valid_for(&self, state: &CellState, width: f64) -> bool {
-        if self.entities != state.entity || self.reference.len() != state.len() {
-            return false;
-        }
+        self.check(state, width, None).is_ok_and(|valid| valid)
+    }
+
+    /// One pass over `state`: `Err(i)` for the first cell `i` with a
+    /// non-finite value, else whether the list is still valid for it.
+    fn check(&self, state: &CellState, width: f64, pool: Option<&TaskPool>) -> Result<bool, usize> {
+        let n = state.len();
+        let same_cells = self.entities == state.entity && self.reference.len() == n;
         let limit = 0.5 * self.skin * width;
         let r = &self.reference;
-        (0..state.len()).all(|i| {
-            let moved = (state.pos[i] - r.pos[i]).length()
-                + 0.5 * (state.theta[i] - r.theta[i]).abs() * state.len[i].max(r.len[i])
-                + 0.5 * (state.len[i] - r.len[i]).abs();
-            moved <= limit
-        })
+        let starts = (0..n).step_by(PASS_CHUNK);
+        let parts = map_items(pool.filter(|_| n >= parallel_min_cells()), starts, |lo| {
+            let mut valid = same_cells;
+            for i in lo..(lo + PASS_CHUNK).min(n) {
+                let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
+                if !(p.is_finite() && th.is_finite() && l.is_finite()) {
+                    return Err(i);
+                }
+                if valid {
+                    let moved = (p - r.pos[i]).length()
+                        + 0.5 * (th - r.theta[i]).abs() * l.max(r.len[i])
+                        + 0.5 * (l - r.len[i]).abs();
+                    valid = moved <= limit;
+                }
+            }
+            Ok(valid)
+        });
+        let mut valid = true;
+        for part in parts {
+            valid &= part?;
+        }
+        Ok(valid)
     }
 
     /// Rebuild the list for `state`.
     pub fn rebuild(&mut self, state: &CellState, width: f64) -> Result<(), GridError> {
+        self.rebuild_on(state, width, None)
+    }
+
+    /// Rebuild the list for `state`, with the rods' pair searches spread
+    /// over `pool` (the list is the same for any number of threads).
+    pub fn rebuild_on(
+        &mut self,
+        state: &CellState,
+        width: f64,
+        pool: Option<&TaskPool>,
+    ) -> Result<(), GridError> {
         let margin = self.skin * width;
         self.grid.rebuild_with_margin(state, width, margin)?;
         self.entities.clone_from(&state.entity);
         self.reference.clone_from(state);
+        let reach = width + margin;
+        let n = self.grid.rods.len();
+        let grid = &self.grid;
+        let starts = (0..n).step_by(KERNEL_CHUNK);
+        let parts = map_items(pool.filter(|_| n >= parallel_min_cells()), starts, |lo| {
+            let (mut counts, mut partners, mut near) = (Vec::new(), Vec::new(), Vec::new());
+            for k in lo..(lo + KERNEL_CHUNK).min(n) {
+                let a = grid.rods[k];
+                let before = partners.len();
+                let count = grid.near_pairs(k, k + 1, &mut near);
+                for &m in &near[..count] {
+                    let b = &grid.rods[m as usize];
+                    let cp = closest_points_segments(a.c, a.u, a.h, b.c, b.u, b.h);
+                    if (cp.on_a - cp.on_b).length_squared() < reach * reach {
+                        partners.push(m);
+                    }
+                }
+                counts.push((partners.len() - before) as u32);
+            }
+            (counts, partners)
+        });
         self.start.clear();
         self.partners.clear();
-        let reach = width + margin;
-        for k in 0..self.grid.rods.len() {
-            self.start.push(self.partners.len() as u32);
-            let a = self.grid.rods[k];
-            let count = self.grid.near_pairs(k, k + 1, &mut self.near);
-            for &m in &self.near[..count] {
-                let b = &self.grid.rods[m as usize];
-                let cp = closest_points_segments(a.c, a.u, a.h, b.c, b.u, b.h);
-                if (cp.on_a - cp.on_b).length_squared() < reach * reach {
-                    self.partners.push(m);
-                }
+        for (counts, partners) in parts {
+            let mut from = 0;
+            for c in counts {
+                self.start.push(self.partners.len() as u32);
+                let to = from + c as usize;
+                self.partners.extend_from_slice(&partners[from..to]);
+                from = to;
             }
         }
         self.start.push(self.partners.len() as u32);
@@ -100,20 +151,39 @@ impl NeighbourList {
     /// Make the list valid for `state` (rebuilding if needed) and set the
     /// rods to `state`'s geometry, in the list's order.
     pub fn update(&mut self, state: &CellState, width: f64) -> Result<(), GridError> {
-        if let Some(i) = (0..state.len()).find(|&i| {
-            !(state.pos[i].is_finite() && state.theta[i].is_finite() && state.len[i].is_finite())
-        }) {
-            return Err(GridError::NonFinite { index: i });
+        self.update_on(state, width, None)
+    }
+
+    /// [`Self::update`] with its passes spread over `pool`.
+    pub fn update_on(
+        &mut self,
+        state: &CellState,
+        width: f64,
+        pool: Option<&TaskPool>,
+    ) -> Result<(), GridError> {
+        match self.check(state, width, pool) {
+            Err(index) => return Err(GridError::NonFinite { index }),
+            Ok(false) => self.rebuild_on(state, width, pool)?,
+            Ok(true) => {}
         }
-        if !self.is_valid_for(state, width) {
-            self.rebuild(state, width)?;
-        }
-        self.rods.clear();
-        for &i in &self.grid.source {
-            let i = i as usize;
-            self.rods
-                .push(Rod::new(state.pos[i], state.theta[i], state.len[i], width));
-        }
+        let n = state.len();
+        self.rods
+            .resize(n, Rod::new(glam::DVec2::ZERO, 0.0, width, width));
+        let source = &self.grid.source;
+        let items = self
+            .rods
+            .chunks_mut(PASS_CHUNK)
+            .zip(source.chunks(PASS_CHUNK));
+        map_items(
+            pool.filter(|_| n >= parallel_min_cells()),
+            items,
+            |(rods, source)| {
+                for (rod, &i) in rods.iter_mut().zip(source) {
+                    let i = i as usize;
+                    *rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+                }
+            },
+        );
         Ok(())
     }
 
@@ -130,7 +200,7 @@ impl NeighbourList {
         pool: Option<&TaskPool>,
         out: &mut ContactForces,
     ) -> Result<(), GridError> {
-        self.update(state, law.width)?;
+        self.update_on(state, law.width, pool)?;
         self.evaluate(law, pool, out);
         Ok(())
     }
@@ -232,6 +302,48 @@ mod tests {
             "{} rebuilds",
             list.rebuilds
         );
+    }
+
+    #[test]
+    fn threads_change_nothing_in_the_list_or_the_forces() {
+        // Large enough for the parallel passes (PARALLEL_MIN_CELLS) and
+        // several items of each.
+        let n = crate::mechanics::PARALLEL_MIN_CELLS + 3 * PASS_CHUNK;
+        let mut state = CellState::default();
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+        for _ in 0..n {
+            let p = DVec2::new(rng.random_range(0.0..180.0), rng.random_range(0.0..180.0));
+            state.push(
+                Entity::from_raw_u32(state.len() as u32 + 1).unwrap(),
+                p,
+                rng.random_range(0.0..6.3),
+                rng.random_range(1.0..8.0),
+                1e-3,
+                0,
+            );
+        }
+        let law = ContactLaw::new(1.0, 100.0);
+        let pool = bevy_tasks::TaskPoolBuilder::new().num_threads(2).build();
+        let (mut one, mut many) = (NeighbourList::new(0.2), NeighbourList::new(0.2));
+        let (mut f1, mut f2) = (ContactForces::default(), ContactForces::default());
+        for round in 0..3 {
+            one.forces(&state, &law, None, &mut f1).unwrap();
+            many.forces(&state, &law, Some(&pool), &mut f2).unwrap();
+            assert_eq!(one.start, many.start, "round {round}");
+            assert_eq!(one.partners, many.partners, "round {round}");
+            assert!(one.pairs() > n, "{} pairs", one.pairs());
+            assert_eq!(f1.force, f2.force, "round {round}");
+            assert_eq!(f1.torque, f2.torque, "round {round}");
+            assert_eq!(f1.max_overlap, f2.max_overlap);
+            // A move past the skin on one cell: both rebuild.
+            state.pos[round * 100] += DVec2::new(0.3, 0.0);
+        }
+        assert_eq!(one.rebuilds, 3);
+        assert_eq!(many.rebuilds, 3);
+        // A non-finite value is reported with its index, by either.
+        state.theta[n - 5] = f64::NAN;
+        let e = many.forces(&state, &law, Some(&pool), &mut f2).unwrap_err();
+        assert_eq!(e, GridError::NonFinite { index: n - 5 });
     }
 
     #[test]

@@ -1384,5 +1384,26 @@ fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
         "--cells".as_ref(),
         "100000".as_ref(),
     ] as [&OsStr; 5]);
-    assert_input_error(&o, &["no snapshot", "the largest has"]);
+    assert_input_error(&o, &["no snapshot", "the largest has", "--tile"]);
+    // --tile reaches it with copies of the largest snapshot.
+    let o = colony([
+        "bench".as_ref(),
+        "--from".as_ref(),
+        out.as_os_str(),
+        "--tile".as_ref(),
+        "--cells".as_ref(),
+        "100".as_ref(),
+        "--min-steps".as_ref(),
+        "2".as_ref(),
+        "--min-seconds".as_ref(),
+        "0".as_ref(),
+        "--threads".as_ref(),
+        "1".as_ref(),
+    ] as [&OsStr; 12]);
+    assert_success(&o, "colony bench --from --tile");
+    assert!(stderr(&o).contains("copies of the"), "{}", stderr(&o));
+    let text = String::from_utf8(o.stdout).unwrap();
+    let row: Vec<&str> = text.lines().nth(1).unwrap().split(',').collect();
+    let cells: usize = row[col("cells")].parse().unwrap();
+    assert!((100..200).contains(&cells), "{cells} cells");
 }
