@@ -217,7 +217,9 @@ impl ScenarioPlugin for CellsFromFile {
     }
 
     fn place(&mut self, world: &mut World, _ctx: &ScenarioContext) -> Result<(), String> {
-        for &spec in &self.cells {
+        // The cells are placed once; their copy here would only hold memory
+        // (80 B per cell) for the whole run.
+        for spec in std::mem::take(&mut self.cells) {
             spawn_cell(world, spec)?;
         }
         Ok(())
