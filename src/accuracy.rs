@@ -16,6 +16,18 @@
 //!    adaptive method). A run that fails (the step guard of the scenario
 //!    trips, exit code 3 in a normal run) is recorded as unstable.
 //!
+//! 4. **Ensembles** (`ladder_seeds` > 1): every rung of the ladder also runs
+//!    at the band's seeds (`seed + 1, …`, so each of its runs starts from the
+//!    same cells as one reference run). Over a few division times a
+//!    colony's mechanics is chaotic: two runs of one method at two steps
+//!    end as far apart as two seeds, so one run's observable error is about
+//!    one seed-to-seed spread for every method, the reference's own check
+//!    included. What can still be compared is the *bias*: the difference of
+//!    a rung's ensemble mean from the reference ensemble's mean, with its
+//!    standard error. `ensemble.csv` gives both per observable, and whether
+//!    the bias lies inside the seed-to-seed spread; with few seeds the
+//!    standard error is a large part of the spread, so read the two together.
+//!
 //! Errors are measured on the last frame (every run writes a snapshot
 //! there): cells are matched by id (ids are structural, so the same cells
 //! exist in every run, up to divisions that fall between the step ends of
@@ -92,6 +104,9 @@ pub struct AccuracyOptions {
     pub seed: Option<u64>,
     /// Seeds of the band, the comparison's own included (at least 2).
     pub band_seeds: usize,
+    /// Seeds of each ladder rung (1: the comparison's seed only; more: the
+    /// band's seeds too, at most `band_seeds`), for `ensemble.csv`.
+    pub ladder_seeds: usize,
     /// Reference method and step (`None`: Heun at the scenario's step).
     pub reference: Option<Rung>,
     /// The ladder (`None`: [`default_ladder`]).
@@ -301,6 +316,8 @@ pub struct AccuracyReport {
     pub band: Vec<RunResult>,
     /// The ladder.
     pub ladder: Vec<RunResult>,
+    /// Each ladder rung's runs at the further seeds (empty with one seed).
+    pub ensembles: Vec<Vec<RunResult>>,
     /// Seed-to-seed spread of each observable: (mean, standard deviation, seeds).
     pub spread: BTreeMap<String, (f64, f64, usize)>,
 }
@@ -322,6 +339,12 @@ pub fn compare(
         return Err(RunError::Input(
             "accuracy: --band-seeds must be at least 2 (a spread needs two seeds)".into(),
         ));
+    }
+    if opts.ladder_seeds < 1 || opts.ladder_seeds > opts.band_seeds {
+        return Err(RunError::Input(format!(
+            "accuracy: --ladder-seeds must be between 1 and --band-seeds = {} (the rungs run at the band's seeds; got {})",
+            opts.band_seeds, opts.ladder_seeds
+        )));
     }
     crate::run::prepare_output_dir(&opts.out, opts.force)?;
     let base = Scenario::load(path, registry)?;
@@ -370,8 +393,14 @@ pub fn compare(
         band.push(go(&reference, seed0 + k, "band_")?);
     }
     let mut ladder_runs = Vec::new();
+    let mut ensembles = Vec::new();
     for rung in &ladder {
         ladder_runs.push(go(rung, seed0, "")?);
+        let mut more = Vec::new();
+        for k in 1..opts.ladder_seeds as u64 {
+            more.push(go(rung, seed0 + k, "")?);
+        }
+        ensembles.push(more);
     }
     // Spread over seeds of each observable.
     let mut spread = BTreeMap::new();
@@ -392,9 +421,15 @@ pub fn compare(
         check,
         band,
         ladder: ladder_runs,
+        ensembles,
         spread,
     };
     write_tables(&report, d, &opts.out)?;
+    if opts.ladder_seeds > 1 {
+        let rows = ensemble_rows(&report);
+        write_ensemble(&rows, &opts.out)?;
+        say(&ensemble_verdict(&rows));
+    }
     write_charts(&report, d, &opts.out)?;
     Ok(report)
 }
@@ -491,6 +526,161 @@ fn write_charts(report: &AccuracyReport, d: f64, out: &Path) -> Result<(), RunEr
         save(&chart, &format!("accuracy_{name}"))?;
     }
     Ok(())
+}
+
+/// One ladder rung over its seeds, against the reference ensemble.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnsembleRow {
+    /// What ran.
+    pub rung: Rung,
+    /// Seeds run, and how many of them completed.
+    pub seeds: usize,
+    /// Seeds that completed.
+    pub stable: usize,
+    /// Mean wall seconds of the completed runs.
+    pub mean_wall_s: f64,
+    /// Per observable: (ensemble mean, bias against the reference ensemble's
+    /// mean, standard error of the bias, seed-to-seed spread of the reference).
+    pub observables: BTreeMap<String, (f64, f64, f64, f64)>,
+}
+
+impl EnsembleRow {
+    /// Whether every observable's bias lies inside its seed-to-seed spread
+    /// (and every seed completed).
+    pub fn within_band(&self) -> bool {
+        self.stable == self.seeds
+            && !self.observables.is_empty()
+            && self
+                .observables
+                .values()
+                .all(|&(_, bias, _, spread)| bias.abs() <= spread)
+    }
+}
+
+fn mean_sd(vals: &[f64]) -> (f64, f64) {
+    let n = vals.len() as f64;
+    let mean = vals.iter().sum::<f64>() / n;
+    let var = if vals.len() > 1 {
+        vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (mean, var.sqrt())
+}
+
+/// The ensemble of each rung against the reference's (the reference run and
+/// the band), observable by observable.
+pub fn ensemble_rows(report: &AccuracyReport) -> Vec<EnsembleRow> {
+    let reference: Vec<&RunResult> = std::iter::once(&report.reference)
+        .chain(report.band.iter())
+        .collect();
+    report
+        .ladder
+        .iter()
+        .zip(&report.ensembles)
+        .map(|(first, more)| {
+            let runs: Vec<&RunResult> = std::iter::once(first).chain(more.iter()).collect();
+            let done: Vec<&&RunResult> = runs.iter().filter(|r| r.failure.is_none()).collect();
+            let walls: Vec<f64> = done.iter().map(|r| r.wall.as_secs_f64()).collect();
+            let mut observables = BTreeMap::new();
+            for (name, &(_, spread, _)) in &report.spread {
+                let vals: Vec<f64> = done
+                    .iter()
+                    .filter_map(|r| r.observables.get(name).copied())
+                    .collect();
+                let refs: Vec<f64> = reference
+                    .iter()
+                    .filter_map(|r| r.observables.get(name).copied())
+                    .collect();
+                if vals.is_empty() || refs.len() < 2 {
+                    continue;
+                }
+                let ((m, sd), (mr, sdr)) = (mean_sd(&vals), mean_sd(&refs));
+                let se = (sd * sd / vals.len() as f64 + sdr * sdr / refs.len() as f64).sqrt();
+                observables.insert(name.clone(), (m, m - mr, se, spread));
+            }
+            EnsembleRow {
+                rung: first.rung.clone(),
+                seeds: runs.len(),
+                stable: done.len(),
+                mean_wall_s: if walls.is_empty() {
+                    f64::NAN
+                } else {
+                    walls.iter().sum::<f64>() / walls.len() as f64
+                },
+                observables,
+            }
+        })
+        .collect()
+}
+
+/// The line that names the fastest rung whose ensemble biases all lie
+/// inside the band, with its speed against the first `euler` rung.
+pub fn ensemble_verdict(rows: &[EnsembleRow]) -> String {
+    let euler = rows
+        .iter()
+        .find(|r| r.rung.method == "euler" && r.stable == r.seeds);
+    let best = rows
+        .iter()
+        .filter(|r| r.within_band())
+        .min_by(|a, b| a.mean_wall_s.total_cmp(&b.mean_wall_s));
+    match (best, euler) {
+        (None, _) => {
+            "no rung has every observable's ensemble bias inside the seed-to-seed band".into()
+        }
+        (Some(b), Some(e)) => format!(
+            "fastest rung with every ensemble bias inside the band: {} ({:.1} s per run), {:.1}x faster than {} ({:.1} s)",
+            b.rung.label(),
+            b.mean_wall_s,
+            e.mean_wall_s / b.mean_wall_s,
+            e.rung.label(),
+            e.mean_wall_s
+        ),
+        (Some(b), None) => format!(
+            "fastest rung with every ensemble bias inside the band: {} ({:.1} s per run)",
+            b.rung.label(),
+            b.mean_wall_s
+        ),
+    }
+}
+
+/// Write `ensemble.csv`.
+fn write_ensemble(rows: &[EnsembleRow], out: &Path) -> Result<(), RunError> {
+    let names: Vec<&String> = rows
+        .iter()
+        .flat_map(|r| r.observables.keys())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let mut text = String::from("method,dt,tolerance,seeds,stable_seeds,mean_wall_s,within_band");
+    for n in &names {
+        let _ = write!(text, ",{n}_mean,{n}_bias,{n}_bias_se,{n}_spread");
+    }
+    text.push('\n');
+    for r in rows {
+        let _ = write!(
+            text,
+            "{},{},{},{},{},{},{}",
+            r.rung.method,
+            fmt_opt(r.rung.dt),
+            fmt_opt(r.rung.tolerance),
+            r.seeds,
+            r.stable,
+            fmt_opt(Some(r.mean_wall_s)),
+            u8::from(r.within_band())
+        );
+        for n in &names {
+            match r.observables.get(*n) {
+                Some(&(m, b, se, sp)) => {
+                    let _ = write!(text, ",{m},{b},{se},{sp}");
+                }
+                None => text.push_str(",,,,"),
+            }
+        }
+        text.push('\n');
+    }
+    let path = out.join("ensemble.csv");
+    std::fs::write(&path, text).map_err(|e| RunError::Io(format!("{}: {e}", path.display())))
 }
 
 fn fmt_opt(v: Option<f64>) -> String {

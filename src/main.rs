@@ -132,6 +132,13 @@ enum Command {
         /// Seeds of the seed-to-seed band, the comparison's own included.
         #[arg(long, default_value_t = 3, value_name = "N")]
         band_seeds: usize,
+        /// Seeds of every ladder rung (1: the comparison's seed only). With
+        /// more, each rung also runs at the band's seeds and ensemble.csv
+        /// compares its mean observables with the reference's (the bias
+        /// and its standard error), which is what stays meaningful past the
+        /// first division times, where single runs diverge chaotically.
+        #[arg(long, default_value_t = 1, value_name = "N")]
+        ladder_seeds: usize,
         /// Reference method.
         #[arg(long, default_value = "heun", value_parser = ["euler", "heun", "rkc"])]
         reference: String,
@@ -451,6 +458,7 @@ fn main() -> ExitCode {
             until_time,
             seed,
             band_seeds,
+            ladder_seeds,
             reference,
             reference_dt,
             methods,
@@ -466,6 +474,7 @@ fn main() -> ExitCode {
             until_time: *until_time,
             seed: *seed,
             band_seeds: *band_seeds,
+            ladder_seeds: *ladder_seeds,
             reference,
             reference_dt: *reference_dt,
             methods,
@@ -647,6 +656,7 @@ struct AccuracyArgs<'a> {
     until_time: f64,
     seed: Option<u64>,
     band_seeds: usize,
+    ladder_seeds: usize,
     reference: &'a str,
     reference_dt: Option<f64>,
     methods: &'a [String],
@@ -705,6 +715,7 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
         until_time: a.until_time,
         seed: a.seed,
         band_seeds: a.band_seeds,
+        ladder_seeds: a.ladder_seeds,
         reference: Some(Rung {
             method: a.reference.to_string(),
             dt: Some(a.reference_dt.unwrap_or(dt0)),

@@ -1256,6 +1256,89 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
     }
 }
 
+#[test]
+fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ens");
+    let o = colony([
+        OsStr::new("accuracy"),
+        OsStr::new("--scenario"),
+        OsStr::new("scenarios/smoke.ron"),
+        OsStr::new("--out"),
+        out.as_os_str(),
+        OsStr::new("--until-time"),
+        OsStr::new("0.5"),
+        OsStr::new("--seed"),
+        OsStr::new("7"),
+        OsStr::new("--band-seeds"),
+        OsStr::new("3"),
+        OsStr::new("--ladder-seeds"),
+        OsStr::new("3"),
+        OsStr::new("--methods"),
+        OsStr::new("euler,rkc"),
+        OsStr::new("--euler-dt"),
+        OsStr::new("0.05,0.8"),
+        OsStr::new("--rkc-dt"),
+        OsStr::new("0.5"),
+    ]);
+    assert_success(&o, "colony accuracy --ladder-seeds 3");
+    assert!(stderr(&o).contains("ensemble bias"), "{}", stderr(&o));
+    let ens = Csv::read(&out.join("ensemble.csv"));
+    assert_eq!(ens.rows.len(), 3);
+    let last = |dir: &str, name: &str| {
+        let obs = Csv::read(&out.join("runs").join(dir).join("observables.csv"));
+        obs.float(obs.rows.len() - 1, name)
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let reference: Vec<f64> = [
+        "reference_heun_dt0.05_seed7",
+        "band_heun_dt0.05_seed8",
+        "band_heun_dt0.05_seed9",
+    ]
+    .iter()
+    .map(|d| last(d, "radial_order"))
+    .collect();
+    for (r, row) in ens.rows.iter().enumerate() {
+        let (method, dt) = (row[0].as_str(), row[1].as_str());
+        assert_eq!(ens.int(r, "seeds"), 3);
+        if (method, dt) == ("euler", "0.8") {
+            // Unstable at every seed: no means, never inside the band.
+            assert_eq!(ens.int(r, "stable_seeds"), 0);
+            assert_eq!(ens.int(r, "within_band"), 0);
+            continue;
+        }
+        assert_eq!(ens.int(r, "stable_seeds"), 3, "{method} {dt}");
+        // The bias is the difference of the two ensembles' means, run by run.
+        let runs: Vec<f64> = (7..10)
+            .map(|seed| last(&format!("{method}_dt{dt}_seed{seed}"), "radial_order"))
+            .collect();
+        let bias = ens.float(r, "radial_order_bias");
+        assert!(
+            (bias - (mean(&runs) - mean(&reference))).abs() < 1e-12,
+            "{bias}"
+        );
+        assert!((ens.float(r, "radial_order_mean") - mean(&runs)).abs() < 1e-12);
+        assert!(ens.float(r, "radial_order_bias_se") > 0.0);
+        // Euler at the reference's step is inside the band.
+        if (method, dt) == ("euler", "0.05") {
+            assert_eq!(ens.int(r, "within_band"), 1, "{:?}", row);
+        }
+    }
+    // More ladder seeds than band seeds is refused.
+    let o = colony([
+        OsStr::new("accuracy"),
+        OsStr::new("--scenario"),
+        OsStr::new("scenarios/smoke.ron"),
+        OsStr::new("--out"),
+        tmp.path().join("bad").as_os_str(),
+        OsStr::new("--band-seeds"),
+        OsStr::new("2"),
+        OsStr::new("--ladder-seeds"),
+        OsStr::new("3"),
+    ]);
+    assert_input_error(&o, &["--ladder-seeds", "--band-seeds"]);
+}
+
 /// `DIR/STEM.png` is a PNG and `DIR/STEM.svg` parses and names every one of `names`.
 fn assert_chart(dir: &Path, stem: &str, names: &[&str]) {
     let png = std::fs::read(dir.join(format!("{stem}.png"))).unwrap();
