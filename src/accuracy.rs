@@ -36,7 +36,7 @@ use std::time::Duration;
 /// One run of the comparison: a method and its step or tolerance.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rung {
-    /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`).
+    /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`, `adaptive-rkc`).
     pub method: String,
     /// Fixed step, or an adaptive method's first step (time units).
     pub dt: Option<f64>,
@@ -73,6 +73,11 @@ pub fn default_ladder(dt0: f64) -> Vec<Rung> {
     out.extend(fixed("rkc", &[10.0, 40.0, 160.0, 640.0]));
     out.extend([1e-3, 1e-4, 1e-5].iter().map(|&t| Rung {
         method: "adaptive-heun".into(),
+        dt: Some(dt0),
+        tolerance: Some(t),
+    }));
+    out.extend([3e-2, 1e-2, 3e-3].iter().map(|&t| Rung {
+        method: "adaptive-rkc".into(),
         dt: Some(dt0),
         tolerance: Some(t),
     }));

@@ -413,10 +413,9 @@ pub struct Rkc {
     pub dt: f64,
     /// Stages of the last step.
     pub last_stages: usize,
-    y0: CellState,
-    prev: CellState,
-    prev2: CellState,
-    f0: Vec<(DVec2, f64)>,
+    /// The last step's bound on the spectral radius.
+    pub last_rho: f64,
+    stages: RkcStages,
 }
 
 /// RKC's damping parameter ε (the standard 2/13).
@@ -433,40 +432,49 @@ fn chebyshev(s: usize, w0: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     (t, t1, t2)
 }
 
-impl Rkc {
-    /// RKC with step `dt`.
-    pub fn new(dt: f64) -> Self {
-        Self {
-            dt,
-            ..Default::default()
-        }
-    }
-
-    /// Stages needed for spectral radius `rho` at step `dt`: the stable
-    /// interval `β(s) ≈ 0.653 s²` (for ε = 2/13) must cover `dt ρ`, with 10 %
-    /// to spare; at least 2.
-    pub fn stages_for(dt: f64, rho: f64) -> usize {
-        let s = (1.1 * dt * rho / 0.653).sqrt().ceil() as usize;
-        s.clamp(2, 10_000)
-    }
+/// Length of the real stability interval of `s`-stage RKC2 with damping
+/// ε = 2/13: `β(s) = (w0 + 1) T''_s(w0) / T'_s(w0)` (≈ 0.653 s² for large `s`).
+pub fn rkc_stability_interval(s: usize) -> f64 {
+    let s = s.max(2);
+    let w0 = 1.0 + RKC_DAMPING / (s * s) as f64;
+    let (_, t1, t2) = chebyshev(s, w0);
+    (w0 + 1.0) * t2[s] / t1[s]
 }
 
-impl Stepper for Rkc {
-    fn name(&self) -> &'static str {
-        "rkc"
+/// The stage recursion of second-order RKC, shared by [`Rkc`] and
+/// [`AdaptiveRkc`]: the step's start state and slopes, and the two stage
+/// states the three-term recursion needs.
+#[derive(Debug, Clone, Default)]
+pub struct RkcStages {
+    /// The state at the step's start.
+    pub y0: CellState,
+    /// The slopes `(dr/dt, dθ/dt)` at the step's start.
+    pub f0: Vec<(DVec2, f64)>,
+    prev: CellState,
+    prev2: CellState,
+    stage_slopes: Vec<(DVec2, f64)>,
+}
+
+impl RkcStages {
+    /// Take `state`, with contact forces `forces`, as the step's start.
+    pub fn start(&mut self, state: &CellState, forces: &ContactForces, friction: f64) {
+        self.y0.clone_from(state);
+        slopes(state, forces, friction, &mut self.f0);
     }
 
-    fn step(
+    /// One RKC2 step of size `h` with `s ≥ 2` stages from the start: writes
+    /// the result into `state` (positions and angles from the stages,
+    /// lengths exactly `l0 + h g`) and returns the largest move of a rod
+    /// point, `|Δr| + |Δθ| l/2`, in `d`. Costs `s − 1` force evaluations.
+    pub fn advance(
         &mut self,
         state: &mut CellState,
         dynamics: &mut Dynamics<'_>,
-        _max_dt: f64,
-    ) -> Result<StepReport, StepError> {
-        let h = self.dt;
+        h: f64,
+        s: usize,
+    ) -> Result<f64, StepError> {
+        let s = s.max(2);
         let friction = dynamics.physics.friction;
-        let rho = dynamics.stiffness_bound(state)?;
-        let s = Self::stages_for(h, rho);
-        self.last_stages = s;
         let w0 = 1.0 + RKC_DAMPING / (s * s) as f64;
         let (t, t1, t2) = chebyshev(s, w0);
         let w1 = t1[s] / t2[s];
@@ -477,9 +485,7 @@ impl Stepper for Rkc {
             })
             .collect();
         let a = |j: usize| 1.0 - b[j] * t[j];
-        self.y0.clone_from(state);
-        slopes(state, dynamics.forces, friction, &mut self.f0);
-        let n = state.len();
+        let n = self.y0.len();
         // Y1 = Y0 + μ̃1 h F0 (lengths follow at their own linear rate).
         let mu1 = b[1] * w1;
         self.prev2.clone_from(&self.y0);
@@ -489,16 +495,15 @@ impl Stepper for Rkc {
             self.prev.theta[i] += mu1 * h * self.f0[i].1;
             self.prev.len[i] += mu1 * h * self.y0.rate[i];
         }
-        let mut stage_slopes = Vec::with_capacity(n);
         for j in 2..=s {
             let mu = 2.0 * b[j] * w0 / b[j - 1];
             let nu = -b[j] / b[j - 2];
             let mu_t = 2.0 * b[j] * w1 / b[j - 1];
             let gamma_t = -a(j - 1) * mu_t;
             let forces = dynamics.forces_at(&self.prev)?;
-            slopes(&self.prev, forces, friction, &mut stage_slopes);
+            slopes(&self.prev, forces, friction, &mut self.stage_slopes);
             let c0 = 1.0 - mu - nu;
-            for (i, &(fv, fw)) in stage_slopes.iter().enumerate() {
+            for (i, &(fv, fw)) in self.stage_slopes.iter().enumerate() {
                 let (gv, gw) = self.f0[i];
                 let y0 = &self.y0;
                 let next_pos = c0 * y0.pos[i]
@@ -534,12 +539,479 @@ impl Stepper for Rkc {
             // Growth is linear: exact, whatever the stages did with rounding.
             state.len[i] = self.y0.len[i] + h * self.y0.rate[i];
         }
+        Ok(max_move)
+    }
+
+    /// Put `state` back to the step's start.
+    pub fn restore(&self, state: &mut CellState) {
+        state.clone_from(&self.y0);
+    }
+}
+
+impl Rkc {
+    /// RKC with step `dt`.
+    pub fn new(dt: f64) -> Self {
+        Self {
+            dt,
+            ..Default::default()
+        }
+    }
+
+    /// Stages needed for spectral radius `rho` at step `dt`: the stable
+    /// interval `β(s)` (≈ 0.653 s² for ε = 2/13, but only 1.96 at `s = 2`
+    /// and 5.23 at `s = 3`, [`rkc_stability_interval`]) must cover `dt ρ`,
+    /// with 10 % to spare; at least 2.
+    pub fn stages_for(dt: f64, rho: f64) -> usize {
+        let target = 1.1 * dt * rho;
+        let mut s = ((target / 0.653).sqrt().ceil() as usize).clamp(2, 10_000);
+        while s < 10_000 && rkc_stability_interval(s) < target {
+            s += 1;
+        }
+        s
+    }
+
+    /// One step of size `h` with exactly `s` stages from `state` (whose
+    /// contact forces are `dynamics.forces`), whatever the stiffness.
+    pub fn step_with_stages(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        h: f64,
+        s: usize,
+    ) -> Result<f64, StepError> {
+        self.stages
+            .start(state, dynamics.forces, dynamics.physics.friction);
+        self.stages.advance(state, dynamics, h, s)
+    }
+}
+
+impl Stepper for Rkc {
+    fn name(&self) -> &'static str {
+        "rkc"
+    }
+
+    fn step(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        _max_dt: f64,
+    ) -> Result<StepReport, StepError> {
+        let h = self.dt;
+        let rho = dynamics.stiffness_bound(state)?;
+        let s = Self::stages_for(h, rho);
+        self.last_stages = s;
+        self.last_rho = rho;
+        let max_move = self.step_with_stages(state, dynamics, h, s)?;
         Ok(StepReport {
             dt: h,
             evaluations: dynamics.evaluations,
             rejected: 0,
             max_move,
         })
+    }
+}
+
+/// The spectral radius of the mechanics' Jacobian `J = ∂(dr/dt, dθ/dt)/∂(r, θ)`
+/// by a nonlinear power iteration, as in the RKC code of Sommeijer, Shampine
+/// & Verwer: `J v ≈ (F(y + ε v) − F(y)) / ε` from force evaluations, with
+/// `v` warm-started from the last estimate's eigenvector.
+///
+/// Contact mechanics is a gradient flow with a diagonal mobility `M`
+/// (`J = −M H`, `H` the Hessian of the contact energy), so `J` is
+/// self-adjoint in the inner product weighted by `M⁻¹` (`ζ l` for
+/// translation, `ζ l³/12` for rotation). In that norm every ratio
+/// `|J v| / |v|` is a lower bound of the spectral radius and the iteration
+/// climbs to it; a small pseudo-random part is mixed into the warm start each
+/// time, so that a mode that became the stiffest elsewhere in the colony
+/// is found too.
+#[derive(Debug, Clone, Default)]
+pub struct PowerIteration {
+    /// Iterations (force evaluations) of the last estimate.
+    pub last_iterations: usize,
+    v: Vec<(DVec2, f64)>,
+    probe: CellState,
+    seed: u64,
+}
+
+impl PowerIteration {
+    /// Largest rod-point displacement of a probe `y + ε v`, in `d`: small
+    /// enough for a linear response (overlaps are ~1e-2 d), large enough
+    /// for 7 digits of the force difference.
+    const PROBE: f64 = 1e-7;
+
+    /// Start the next estimate from `v` (e.g. a rejected step's error,
+    /// which an unstable mode dominates) instead of the last eigenvector.
+    pub fn seed(&mut self, v: impl Iterator<Item = (DVec2, f64)>) {
+        self.v.clear();
+        self.v.extend(v);
+    }
+
+    /// Estimate the spectral radius at `state`, whose slopes are `f0`: at
+    /// most `max_iterations` iterations, stopping when two successive ratios
+    /// agree to `rel_tol`. Returns the largest ratio seen (a lower bound
+    /// that converges to the spectral radius).
+    pub fn estimate(
+        &mut self,
+        state: &CellState,
+        f0: &[(DVec2, f64)],
+        dynamics: &mut Dynamics<'_>,
+        max_iterations: usize,
+        rel_tol: f64,
+    ) -> Result<f64, StepError> {
+        let n = state.len();
+        let friction = dynamics.physics.friction;
+        let w = |i: usize| {
+            let l = state.len[i];
+            (l, l * l * l / 12.0)
+        };
+        let norm = |v: &[(DVec2, f64)]| {
+            v.iter()
+                .enumerate()
+                .map(|(i, &(p, t))| {
+                    let (wp, wt) = w(i);
+                    wp * p.length_squared() + wt * t * t
+                })
+                .sum::<f64>()
+                .sqrt()
+        };
+        // Warm start, resized to the colony (daughters are appended) and
+        // mixed with 1 % of a pseudo-random vector.
+        self.v.resize(n, (DVec2::ZERO, 0.0));
+        let scale = {
+            let nv = norm(&self.v);
+            if nv > 0.0 && nv.is_finite() {
+                0.01 * nv / (n as f64).sqrt()
+            } else {
+                1.0
+            }
+        };
+        self.seed = self.seed.wrapping_add(1);
+        let mut z = crate::growth::mix64(self.seed);
+        let mut next = || {
+            z = crate::growth::mix64(z);
+            (z >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for i in 0..n {
+            let (wp, wt) = w(i);
+            let r = DVec2::new(next(), next()) / wp.sqrt();
+            let t = next() / wt.sqrt();
+            self.v[i].0 += scale * r;
+            self.v[i].1 += scale * t;
+        }
+        self.probe.clone_from(state);
+        let mut sigma: f64 = 0.0;
+        let mut last = 0.0;
+        let mut stage = Vec::with_capacity(n);
+        self.last_iterations = 0;
+        for k in 0..max_iterations {
+            let big = self
+                .v
+                .iter()
+                .zip(&state.len)
+                .map(|(&(p, t), &l)| p.length() + 0.5 * t.abs() * l)
+                .fold(0.0, f64::max);
+            if !(big > 0.0 && big.is_finite()) {
+                break;
+            }
+            let eps = Self::PROBE / big;
+            for i in 0..n {
+                self.probe.pos[i] = state.pos[i] + eps * self.v[i].0;
+                self.probe.theta[i] = state.theta[i] + eps * self.v[i].1;
+            }
+            let forces = dynamics.forces_at(&self.probe)?;
+            slopes(&self.probe, forces, friction, &mut stage);
+            self.last_iterations = k + 1;
+            let nv = norm(&self.v);
+            for i in 0..n {
+                self.v[i] = ((stage[i].0 - f0[i].0) / eps, (stage[i].1 - f0[i].1) / eps);
+            }
+            let ratio = norm(&self.v) / nv;
+            if !ratio.is_finite() {
+                break;
+            }
+            sigma = sigma.max(ratio);
+            if k >= 2 && (ratio - last).abs() <= rel_tol * ratio {
+                break;
+            }
+            last = ratio;
+        }
+        Ok(sigma)
+    }
+}
+
+/// How [`AdaptiveRkc`] bounds the spectral radius that sets its stage count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum SpectralEstimate {
+    /// Power iteration ([`PowerIteration`]) every 25 accepted steps and
+    /// after a rejection, times 1.2, capped by the Gershgorin bound.
+    #[default]
+    PowerIteration,
+    /// The Gershgorin bound ([`Dynamics::stiffness_bound`]) at every step.
+    Gershgorin,
+}
+
+/// How [`AdaptiveRkc`] reduces the cells' local errors to one number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum ErrorNorm {
+    /// Root mean square over the cells (the RKC code's norm).
+    #[default]
+    Rms,
+    /// The largest over the cells.
+    Max,
+}
+
+/// Second-order RKC with the embedded error estimate and step-size control
+/// of Sommeijer, Shampine & Verwer (1998).
+///
+/// Each trial step of size `h` takes `s` stages, with `s` from the
+/// spectral radius `ρ` (`0.653 s² ≥ 1.1 h ρ`, [`Rkc::stages_for`]), then
+/// evaluates the forces at the result and estimates the local error as
+/// `est = 0.8 (y_n − y_{n+1}) + 0.4 h (F_n + F_{n+1})`, measured like
+/// [`AdaptiveHeun`]'s at rod points, `|est_r| + |est_θ| l/2` in `d` per cell
+/// and per step, and reduced over the cells by [`ErrorNorm`] (default the
+/// RKC code's root mean square). A step with error above `tolerance`, a move
+/// above `max_move` (the guard's limit) or a non-finite value is rejected and
+/// retried smaller (`0.8 (tol/err)^⅓`, at least ×0.1); after an accepted
+/// step the next is sized by the SSV98 predictive controller
+/// (`h · 0.8 (h/h_old) (err_old/err)^⅓ / err^⅓`, at most ×10). Steps end on
+/// output frames and just past the next division (`max_dt`), and a step
+/// shortened to land there does not shrink the next one. Rejected trials
+/// are undone completely (lengths are recomputed from the step's start),
+/// so a division is never skipped or taken twice. The run fails only when
+/// the step would fall below `dt_min`.
+///
+/// `ρ` is by default a power iteration ([`PowerIteration`]) warm-started
+/// from its last eigenvector, redone every 25 accepted steps and after a
+/// rejection (then started from the rejected step's error, which an
+/// unstable mode dominates), with the RKC code's safety factor 1.2 and never
+/// above the Gershgorin bound. On the droplet's colonies the bound is 8.4×
+/// the spectral radius, so the iteration needs ~2.9× fewer stages
+/// (BENCHMARKS.md).
+///
+/// Contacts make the right-hand side non-smooth: two touching rods that
+/// pass through parallel swap the end of closest approach, so the torque
+/// jumps, and such pairs sit pinned at parallel while every evaluation
+/// sees the full torque of one side. The error estimate, which compares
+/// with the trapezoidal rule, sees that as an error of order `h` at those
+/// cells; the root mean square over the colony keeps the step set by the
+/// colony, the largest (`ErrorNorm::Max`) by its worst pinned pair.
+#[derive(Debug, Clone)]
+pub struct AdaptiveRkc {
+    /// Largest local error per step, in `d`.
+    pub tolerance: f64,
+    /// Next step to try.
+    pub dt: f64,
+    /// Smallest step before failing.
+    pub dt_min: f64,
+    /// Largest move of a rod point per step, in `d` (the guard's limit).
+    pub max_move: f64,
+    /// How the spectral radius is bounded.
+    pub estimate: SpectralEstimate,
+    /// How the cells' errors are reduced to one.
+    pub norm: ErrorNorm,
+    /// The spectral radius the stage count uses (safety factor included).
+    pub rho: f64,
+    /// Stages of the last accepted step.
+    pub last_stages: usize,
+    /// The last accepted step's error, relative to the tolerance.
+    pub last_error: f64,
+    /// The cell (packed index) with the largest error in the last trial step.
+    pub last_error_cell: usize,
+    stages: RkcStages,
+    power: PowerIteration,
+    /// Accepted steps since `rho` was estimated (`None`: never).
+    rho_age: Option<u32>,
+    previous: Option<(f64, f64)>,
+    f1: Vec<(DVec2, f64)>,
+    est: Vec<(DVec2, f64)>,
+}
+
+/// Accepted steps between spectral-radius estimates (the RKC code's 25).
+const RHO_REFRESH: u32 = 25;
+/// Safety factor on the power-iteration estimate (the RKC code's 1.2).
+const RHO_SAFETY: f64 = 1.2;
+
+impl AdaptiveRkc {
+    /// The method with `tolerance` (d per step), first step `dt`, smallest
+    /// step `dt_min` and largest move per step `max_move`.
+    pub fn new(tolerance: f64, dt: f64, dt_min: f64, max_move: f64) -> Self {
+        Self {
+            tolerance,
+            dt,
+            dt_min,
+            max_move,
+            estimate: SpectralEstimate::default(),
+            norm: ErrorNorm::default(),
+            rho: 0.0,
+            last_stages: 0,
+            last_error: 0.0,
+            last_error_cell: 0,
+            stages: RkcStages::default(),
+            power: PowerIteration::default(),
+            rho_age: None,
+            previous: None,
+            f1: Vec::new(),
+            est: Vec::new(),
+        }
+    }
+
+    /// The same with the spectral radius bounded by `estimate`.
+    pub fn with_estimate(mut self, estimate: SpectralEstimate) -> Self {
+        self.estimate = estimate;
+        self
+    }
+
+    /// The same with the cells' errors reduced by `norm`.
+    pub fn with_norm(mut self, norm: ErrorNorm) -> Self {
+        self.norm = norm;
+        self
+    }
+
+    fn update_rho(
+        &mut self,
+        state: &CellState,
+        dynamics: &mut Dynamics<'_>,
+    ) -> Result<(), StepError> {
+        let bound = dynamics.stiffness_bound(state)?;
+        self.rho = match self.estimate {
+            SpectralEstimate::Gershgorin => bound,
+            SpectralEstimate::PowerIteration => {
+                // From a cold start the iteration needs ~20–50 iterations; warm, a few.
+                let sigma = self
+                    .power
+                    .estimate(state, &self.stages.f0, dynamics, 50, 0.01)?;
+                (RHO_SAFETY * sigma).min(bound)
+            }
+        };
+        self.rho_age = Some(0);
+        Ok(())
+    }
+}
+
+impl Stepper for AdaptiveRkc {
+    fn name(&self) -> &'static str {
+        "adaptive-rkc"
+    }
+
+    fn lands_on_events(&self) -> bool {
+        true
+    }
+
+    fn step(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        max_dt: f64,
+    ) -> Result<StepReport, StepError> {
+        let friction = dynamics.physics.friction;
+        self.stages.start(state, dynamics.forces, friction);
+        let stale = match self.estimate {
+            SpectralEstimate::Gershgorin => true,
+            SpectralEstimate::PowerIteration => self.rho_age.is_none_or(|a| a >= RHO_REFRESH),
+        };
+        if stale {
+            self.update_rho(state, dynamics)?;
+        }
+        let mut rejected = 0;
+        let mut fresh_after_rejection = false;
+        loop {
+            let h = self.dt.min(max_dt);
+            if h < self.dt_min {
+                return Err(StepError::new(format!(
+                    "the adaptive step fell below dt_min = {} (tolerance {} d per step, {rejected} rejections in this step)",
+                    self.dt_min, self.tolerance
+                )));
+            }
+            let s = Rkc::stages_for(h, self.rho);
+            let trial = self
+                .stages
+                .advance(state, dynamics, h, s)
+                .and_then(|max_move| {
+                    let forces = dynamics.forces_at(state)?;
+                    slopes(state, forces, friction, &mut self.f1);
+                    Ok(max_move)
+                });
+            let Ok(max_move) = trial else {
+                // A stage left the finite range: far too large a step.
+                rejected += 1;
+                self.stages.restore(state);
+                self.dt = h * 0.1;
+                continue;
+            };
+            // SSV98: est = 0.8 (y_n − y_{n+1}) + 0.4 h (F_n + F_{n+1}), at rod points.
+            let (y0, f0) = (&self.stages.y0, &self.stages.f0);
+            let mut error: f64 = 0.0;
+            let mut sum_sq = 0.0;
+            self.est.clear();
+            for (i, (&(v0, w0), &(v1, w1))) in f0.iter().zip(&self.f1).enumerate() {
+                let er = 0.8 * (y0.pos[i] - state.pos[i]) + 0.4 * h * (v0 + v1);
+                let et = 0.8 * (y0.theta[i] - state.theta[i]) + 0.4 * h * (w0 + w1);
+                self.est.push((er, et));
+                let e = er.length() + 0.5 * et.abs() * y0.len[i];
+                sum_sq += e * e;
+                if e > error {
+                    error = e;
+                    self.last_error_cell = i;
+                }
+            }
+            if self.norm == ErrorNorm::Rms {
+                error = (sum_sq / state.len().max(1) as f64).sqrt();
+            }
+            let err = error / self.tolerance;
+            let finite = err.is_finite() && max_move.is_finite();
+            if finite && err <= 1.0 && max_move <= self.max_move {
+                let mut factor = 10.0;
+                if err > 0.0 {
+                    factor = match self.previous {
+                        Some((h_old, err_old)) if err_old > 0.0 => {
+                            0.8 * h * err_old.cbrt() / (h_old * err.powf(2.0 / 3.0))
+                        }
+                        _ => 0.8 / err.cbrt(),
+                    }
+                    .min(10.0);
+                }
+                let factor = factor.max(0.1);
+                // A step shortened to land on a frame or a division does not
+                // shrink the next one.
+                if h == self.dt || factor < 1.0 {
+                    self.dt = (h * factor).max(self.dt_min);
+                }
+                self.previous = Some((h, err));
+                self.last_stages = s;
+                self.last_error = err;
+                self.rho_age = self.rho_age.map(|a| a + 1);
+                return Ok(StepReport {
+                    dt: h,
+                    evaluations: dynamics.evaluations,
+                    rejected,
+                    max_move,
+                });
+            }
+            rejected += 1;
+            self.stages.restore(state);
+            self.dt = if !finite {
+                h * 0.1
+            } else if err > 1.0 {
+                h * (0.8 / err.cbrt()).max(0.1)
+            } else {
+                h * 0.5
+            };
+            if max_move > self.max_move && finite {
+                self.dt = self.dt.min(h * (0.5 * self.max_move / max_move).max(0.1));
+            }
+            // The spectral radius may have been too low: estimate it again,
+            // once per step (the RKC code's `newspc`), from the rejected
+            // step's error, which an unstable mode dominates.
+            if !fresh_after_rejection
+                && self.estimate == SpectralEstimate::PowerIteration
+                && finite
+                && self.est.len() == state.len()
+            {
+                fresh_after_rejection = true;
+                self.power.seed(self.est.iter().copied());
+                self.update_rho(state, dynamics)?;
+            }
+        }
     }
 }
 
@@ -626,5 +1098,334 @@ mod tests {
             assert!((1.6..2.4).contains(&re), "Euler ratio {re} ({euler:?})");
             assert!((3.2..4.8).contains(&rh), "Heun ratio {rh} ({heun:?})");
         }
+    }
+
+    /// `relax` for an adaptive stepper: steps until `t_end`, landing on it.
+    fn relax_adaptive(stepper: &mut dyn Stepper, t_end: f64) -> (CellState, StepTotals) {
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let mut state = relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0);
+        let mut grid = crate::neighbours::NeighbourGrid::default();
+        let mut forces = ContactForces::default();
+        let mut totals = StepTotals::default();
+        let mut t = 0.0;
+        while t < t_end * (1.0 - 1e-12) {
+            grid.rebuild(&state, 1.0).unwrap();
+            forces.compute(&grid, &law, None);
+            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+            let r = stepper.step(&mut state, &mut dynamics, t_end - t).unwrap();
+            t += r.dt;
+            totals.steps += 1;
+            totals.rejected += r.rejected as u64;
+            totals.evaluations += r.evaluations as u64;
+            totals.max_move = totals.max_move.max(r.max_move);
+        }
+        assert!((t - t_end).abs() < 1e-12, "landed at {t}, not {t_end}");
+        (state, totals)
+    }
+
+    #[derive(Default, Debug)]
+    struct StepTotals {
+        steps: u64,
+        rejected: u64,
+        evaluations: u64,
+        max_move: f64,
+    }
+
+    #[test]
+    fn rkc_stability_interval_is_about_0_653_s_squared() {
+        // β(2) = 2 − 4ε/3 + … for ε = 2/13 (53/27 exactly).
+        assert!((rkc_stability_interval(2) - 53.0 / 27.0).abs() < 1e-12);
+        for s in [5, 10, 28, 100] {
+            let ratio = rkc_stability_interval(s) / (s * s) as f64;
+            assert!((0.62..0.654).contains(&ratio), "s = {s}: β/s² = {ratio}");
+        }
+        // stages_for covers dt ρ with 10 % to spare, with no stage to spare
+        // beyond that, at every size (the small ones fall short of 0.653 s²).
+        for target in [1.0, 1.9, 2.2, 5.0, 5.3, 10.0, 100.0, 511.0, 5000.0] {
+            let s = Rkc::stages_for(1.0, target / 1.1);
+            assert!(
+                rkc_stability_interval(s) >= target,
+                "target {target}: s = {s}"
+            );
+            if s > 2 {
+                assert!(
+                    rkc_stability_interval(s - 1) < target,
+                    "target {target}: s = {s}"
+                );
+            }
+        }
+    }
+
+    /// Eigenvalues of the symmetric matrix `a` (Jacobi rotations).
+    #[allow(clippy::needless_range_loop)]
+    fn symmetric_eigenvalues(mut a: Vec<Vec<f64>>) -> Vec<f64> {
+        let n = a.len();
+        for _ in 0..100 {
+            let off: f64 = (0..n)
+                .flat_map(|i| (0..n).filter(move |&j| j != i).map(move |j| (i, j)))
+                .map(|(i, j)| a[i][j] * a[i][j])
+                .sum();
+            if off < 1e-24 {
+                break;
+            }
+            for p in 0..n {
+                for q in p + 1..n {
+                    if a[p][q].abs() < 1e-300 {
+                        continue;
+                    }
+                    let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                    let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                    let t = if theta == 0.0 { 1.0 } else { t };
+                    let (c, s) = (1.0 / (t * t + 1.0).sqrt(), t / (t * t + 1.0).sqrt());
+                    for k in 0..n {
+                        let (akp, akq) = (a[k][p], a[k][q]);
+                        a[k][p] = c * akp - s * akq;
+                        a[k][q] = s * akp + c * akq;
+                    }
+                    for k in 0..n {
+                        let (apk, aqk) = (a[p][k], a[q][k]);
+                        a[p][k] = c * apk - s * aqk;
+                        a[q][k] = s * apk + c * aqk;
+                    }
+                }
+            }
+        }
+        (0..n).map(|i| a[i][i]).collect()
+    }
+
+    #[test]
+    #[allow(clippy::needless_range_loop)]
+    fn power_iteration_finds_the_spectral_radius_below_the_gershgorin_bound() {
+        // Four rods pressed together at generic angles (no pair parallel,
+        // where the torque jumps): the spectral radius of the dense
+        // finite-difference Jacobian, symmetrised in the mobility-weighted
+        // norm, against the power iteration and the Gershgorin bound.
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let mut state = CellState::default();
+        for (x, y, theta, l) in [
+            (0.0, 0.0, 0.1, 4.0),
+            (0.3, 0.95, 0.5, 3.0),
+            (-0.4, -0.93, -0.3, 5.0),
+            (2.2, 0.2, 1.4, 2.0),
+        ] {
+            state.push(Entity::PLACEHOLDER, DVec2::new(x, y), theta, l, 0.0, 0);
+        }
+        let mut grid = crate::neighbours::NeighbourGrid::default();
+        grid.rebuild(&state, 1.0).unwrap();
+        let mut forces = ContactForces::default();
+        forces.compute(&grid, &law, None);
+        assert!(forces.max_overlap > 0.02, "the rods barely touch");
+        let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+        let mut f0 = Vec::new();
+        slopes(&state, &forces, physics.friction, &mut f0);
+        let n = state.len();
+        // Dense Jacobian, variables (x, y, θ) per rod, scaled by √weight.
+        let w: Vec<f64> = (0..n)
+            .flat_map(|i| {
+                let l = state.len[i];
+                [l, l, l * l * l / 12.0]
+            })
+            .collect();
+        let flat = |f: &[(DVec2, f64)]| -> Vec<f64> {
+            f.iter().flat_map(|&(v, o)| [v.x, v.y, o]).collect()
+        };
+        let eps = 1e-7;
+        let base = flat(&f0);
+        let mut jac = vec![vec![0.0; 3 * n]; 3 * n];
+        for col in 0..3 * n {
+            let mut probe = state.clone();
+            let (i, k) = (col / 3, col % 3);
+            match k {
+                0 => probe.pos[i].x += eps,
+                1 => probe.pos[i].y += eps,
+                _ => probe.theta[i] += eps,
+            }
+            let mut f = Vec::new();
+            slopes(
+                &probe,
+                dynamics.forces_at(&probe).unwrap(),
+                physics.friction,
+                &mut f,
+            );
+            for (row, v) in flat(&f).iter().enumerate() {
+                jac[row][col] = (v - base[row]) / eps;
+            }
+        }
+        let sym: Vec<Vec<f64>> = (0..3 * n)
+            .map(|r| {
+                (0..3 * n)
+                    .map(|c| {
+                        let a = jac[r][c] * (w[r] / w[c]).sqrt();
+                        let b = jac[c][r] * (w[c] / w[r]).sqrt();
+                        0.5 * (a + b)
+                    })
+                    .collect()
+            })
+            .collect();
+        let rho = symmetric_eigenvalues(sym)
+            .iter()
+            .fold(0.0f64, |m, e| m.max(e.abs()));
+        let bound = dynamics.stiffness_bound(&state).unwrap();
+        let mut power = PowerIteration::default();
+        let sigma = power
+            .estimate(&state, &f0, &mut dynamics, 500, 1e-8)
+            .unwrap();
+        assert!(rho > 10.0 && rho < bound, "ρ = {rho}, bound {bound}");
+        assert!(
+            (sigma - rho).abs() < 1e-3 * rho,
+            "power {sigma} vs dense {rho}"
+        );
+        // Warm-started, it converges again in a few iterations.
+        let again = power
+            .estimate(&state, &f0, &mut dynamics, 50, 1e-3)
+            .unwrap();
+        assert!((again - rho).abs() < 1e-2 * rho, "{again} vs {rho}");
+        assert!(
+            power.last_iterations <= 5,
+            "{} iterations",
+            power.last_iterations
+        );
+    }
+
+    #[test]
+    fn adaptive_rkc_meets_the_two_rod_separation_law_at_its_defaults() {
+        // The law of mechanics.rs's two_side_by_side_rods_separate_by_the_exact_law:
+        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2, with both spectral-radius
+        // estimates. The tolerance is absolute, in d per step: at the
+        // default (1e-2, sized for colonies) the overlap is right to within
+        // about the tolerance (4e-3 d), but once it has relaxed to a few
+        // 1e-3 d that is a large relative error (×9 at t = 2); at 1e-5 d per
+        // step the law is met to 5 % relative.
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let (l, h0) = (5.0, 0.1);
+        let default_tolerance =
+            match crate::scenario::StepperSpec::from_name("adaptive-rkc", 0.005, None) {
+                Some(crate::scenario::StepperSpec::AdaptiveRkc { tolerance, .. }) => tolerance,
+                other => panic!("{other:?}"),
+            };
+        for (tol, relative) in [(default_tolerance, f64::INFINITY), (1e-5, 0.05)] {
+            for estimate in [
+                SpectralEstimate::PowerIteration,
+                SpectralEstimate::Gershgorin,
+            ] {
+                let mut stepper = AdaptiveRkc::new(tol, 0.005, 1e-9, 0.1).with_estimate(estimate);
+                let mut state = CellState::default();
+                state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, l, 0.0, 0);
+                state.push(
+                    Entity::PLACEHOLDER,
+                    DVec2::new(0.0, 1.0 - h0),
+                    0.0,
+                    l,
+                    0.0,
+                    0,
+                );
+                let mut grid = crate::neighbours::NeighbourGrid::default();
+                let mut forces = ContactForces::default();
+                let (mut t, mut worst, mut worst_abs, mut steps) = (0.0, 0.0f64, 0.0f64, 0);
+                while t < 2.0 - 1e-9 {
+                    grid.rebuild(&state, 1.0).unwrap();
+                    forces.compute(&grid, &law, None);
+                    let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+                    let bound = dynamics.stiffness_bound(&state).unwrap();
+                    t += stepper.step(&mut state, &mut dynamics, 2.0 - t).unwrap().dt;
+                    steps += 1;
+                    if steps == 1 {
+                        // Exactly parallel rods: the torque jumps at any tilt,
+                        // so a finite difference sees a huge slope; the
+                        // estimate is capped by the Gershgorin bound.
+                        assert!(
+                            stepper.rho <= bound,
+                            "ρ {} above the bound {bound}",
+                            stepper.rho
+                        );
+                    }
+                    let h = 1.0 - (state.pos[1].y - state.pos[0].y);
+                    let exact =
+                        (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);
+                    worst = worst.max((h - exact).abs() / exact);
+                    worst_abs = worst_abs.max((h - exact).abs());
+                    // Side by side: no torque, no sliding along the axis.
+                    assert_eq!(state.theta, vec![0.0, 0.0]);
+                    assert_eq!(state.pos[0].x, 0.0);
+                }
+                assert!((t - 2.0).abs() < 1e-12, "{estimate:?}: ended at {t}");
+                let h_end = 1.0 - (state.pos[1].y - state.pos[0].y);
+                assert!(h_end < 0.5 * h0, "rods barely separated: h = {h_end}");
+                assert!(
+                    worst_abs < 10.0 * tol && worst < relative,
+                    "tolerance {tol}, {estimate:?}: error {worst_abs} d, relative {worst} in {steps} steps"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn adaptive_rkc_converges_as_the_tolerance_shrinks() {
+        let t_end = 0.02;
+        let reference = relax(&mut Heun::new(1e-5), 1e-5, t_end);
+        let moved = rms(&reference, &relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0));
+        assert!(moved > 1e-2, "the cluster barely moved: {moved}");
+        let mut errors = Vec::new();
+        let mut costs = Vec::new();
+        for tol in [1e-4, 1e-5, 1e-6, 1e-7] {
+            let mut stepper = AdaptiveRkc::new(tol, 1e-4, 1e-12, 0.1);
+            let (state, totals) = relax_adaptive(&mut stepper, t_end);
+            errors.push(rms(&reference, &state));
+            costs.push(totals.evaluations);
+        }
+        // Errors fall with the tolerance, by about tol^(2/3) per decade for
+        // a second-order method with a per-step tolerance (×4.6), and the
+        // cost rises.
+        for k in 0..3 {
+            let ratio = errors[k] / errors[k + 1];
+            assert!(ratio > 2.0, "tolerance step {k}: errors {errors:?}");
+            assert!(costs[k] < costs[k + 1], "costs {costs:?}");
+        }
+        assert!(
+            errors[0] < 0.1 * moved,
+            "errors {errors:?} against a move of {moved}"
+        );
+        assert!(errors[3] < 1e-4 * moved, "errors {errors:?}");
+    }
+
+    #[test]
+    fn adaptive_rkc_rejects_a_step_that_would_break_the_guard_and_goes_on() {
+        // First step 1.0 from a compressed stack: the trial moves rods far
+        // more than the guard's 1e-3 d, so it is rejected and retried
+        // smaller; every accepted step stays within the guard.
+        let mut stepper = AdaptiveRkc::new(1.0, 1.0, 1e-12, 1e-3);
+        let (_, totals) = relax_adaptive(&mut stepper, 0.05);
+        assert!(totals.rejected >= 1, "{totals:?}");
+        assert!(totals.max_move <= 1e-3, "{totals:?}");
+        // The maximum norm is the stricter.
+        let mut rms_stepper = AdaptiveRkc::new(1e-5, 1e-4, 1e-12, 0.1);
+        let mut max_stepper = AdaptiveRkc::new(1e-5, 1e-4, 1e-12, 0.1).with_norm(ErrorNorm::Max);
+        let (_, by_rms) = relax_adaptive(&mut rms_stepper, 0.02);
+        let (_, by_max) = relax_adaptive(&mut max_stepper, 0.02);
+        assert!(by_max.steps > by_rms.steps, "{by_max:?} {by_rms:?}");
+    }
+
+    #[test]
+    fn adaptive_rkc_fails_only_below_dt_min() {
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let mut state = relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0);
+        let mut grid = crate::neighbours::NeighbourGrid::default();
+        grid.rebuild(&state, 1.0).unwrap();
+        let mut forces = ContactForces::default();
+        forces.compute(&grid, &law, None);
+        let start = state.clone();
+        let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+        // A tolerance no step can meet above dt_min.
+        let mut stepper = AdaptiveRkc::new(1e-30, 1e-3, 1e-6, 0.1);
+        let e = stepper.step(&mut state, &mut dynamics, 1.0).unwrap_err();
+        assert!(e.message.contains("dt_min"), "{}", e.message);
+        // The state is left as it was at the start of the step.
+        assert_eq!(state.pos, start.pos);
+        assert_eq!(state.theta, start.theta);
+        assert_eq!(state.len, start.len);
     }
 }

@@ -49,15 +49,17 @@ struct Cli {
     /// Time-stepping method, replacing the file's: euler (forward Euler,
     /// fixed step, the paper's method), heun (explicit trapezoidal RK2, fixed
     /// step), rkc (Runge-Kutta-Chebyshev, stabilized explicit, fixed step,
-    /// stable far past Euler's step) or adaptive-heun (Heun with an embedded Euler error estimate,
-    /// step-size control and rejection).
-    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "rkc", "adaptive-heun"])]
+    /// stable far past Euler's step), adaptive-heun (Heun with an embedded Euler error estimate,
+    /// step-size control and rejection) or adaptive-rkc (RKC with the SSV98 embedded error
+    /// estimate, step-size control and rejection, stages from the spectral radius).
+    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"])]
     stepper: Option<String>,
     /// Step size in time units (the paper's is 0.005; the first step of an
     /// adaptive method), replacing the file's.
     #[arg(long, value_name = "X")]
     dt: Option<f64>,
-    /// Local error tolerance of an adaptive stepper, in d per step (default 1e-6).
+    /// Local error tolerance of an adaptive stepper, in d per step (default
+    /// 1e-6 for adaptive-heun, 1e-2 for adaptive-rkc).
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
     /// Print nothing but errors.
@@ -85,7 +87,7 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
         /// Steppers to time, comma-separated `name:dt` (names: euler, heun,
-        /// rkc, adaptive-heun).
+        /// rkc, adaptive-heun, adaptive-rkc; an adaptive method's dt is its first step).
         #[arg(long, value_delimiter = ',', default_value = "euler:0.005")]
         steppers: Vec<String>,
         /// Take the colonies from a finished run's snapshots instead of
@@ -134,8 +136,8 @@ enum Command {
         #[arg(long, value_name = "X")]
         reference_dt: Option<f64>,
         /// Methods of the ladder, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun",
-              value_parser = ["euler", "heun", "rkc", "adaptive-heun"])]
+        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
+              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"])]
         methods: Vec<String>,
         /// Steps of euler [default: 1, 2, 4, 8 × the scenario's].
         #[arg(long, value_delimiter = ',', value_name = "DTS")]
@@ -149,6 +151,9 @@ enum Command {
         /// Tolerances of adaptive-heun in d per step [default: 1e-3, 1e-4, 1e-5].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         adaptive_tolerance: Vec<f64>,
+        /// Tolerances of adaptive-rkc in d per step [default: 3e-2, 1e-2, 3e-3].
+        #[arg(long, value_delimiter = ',', value_name = "TOLS")]
+        rkc_tolerance: Vec<f64>,
         /// Force-kernel threads of each run [default: all cores].
         #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
         threads: Option<u32>,
@@ -172,8 +177,8 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "100,400")]
         sizes: Vec<usize>,
         /// Methods, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun",
-              value_parser = ["euler", "heun", "rkc", "adaptive-heun"])]
+        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
+              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"])]
         methods: Vec<String>,
         /// Steps of each probe.
         #[arg(long, default_value_t = 100, value_name = "N")]
@@ -452,6 +457,7 @@ fn main() -> ExitCode {
             heun_dt,
             rkc_dt,
             adaptive_tolerance,
+            rkc_tolerance,
             threads,
         }) => accuracy(AccuracyArgs {
             scenario,
@@ -463,7 +469,7 @@ fn main() -> ExitCode {
             reference,
             reference_dt: *reference_dt,
             methods,
-            lists: [euler_dt, heun_dt, rkc_dt, adaptive_tolerance],
+            lists: [euler_dt, heun_dt, rkc_dt, adaptive_tolerance, rkc_tolerance],
             threads: *threads,
             quiet: cli.quiet,
         }),
@@ -644,8 +650,8 @@ struct AccuracyArgs<'a> {
     reference: &'a str,
     reference_dt: Option<f64>,
     methods: &'a [String],
-    /// Steps of euler, heun, rkc and tolerances of adaptive-heun.
-    lists: [&'a Vec<f64>; 4],
+    /// Steps of euler, heun, rkc and tolerances of adaptive-heun and adaptive-rkc.
+    lists: [&'a Vec<f64>; 5],
     threads: Option<u32>,
     quiet: bool,
 }
@@ -658,7 +664,7 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
         .into_iter()
         .filter(|r| a.methods.contains(&r.method))
         .collect();
-    for (method, list) in ["euler", "heun", "rkc", "adaptive-heun"]
+    for (method, list) in ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"]
         .iter()
         .zip(a.lists)
     {
@@ -672,10 +678,11 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
         }
         ladder.retain(|r| r.method != *method);
         if a.methods.iter().any(|m| m == method) {
+            let adaptive = method.starts_with("adaptive-");
             ladder.extend(list.iter().map(|&v| Rung {
                 method: method.to_string(),
-                dt: Some(if *method == "adaptive-heun" { dt0 } else { v }),
-                tolerance: (*method == "adaptive-heun").then_some(v),
+                dt: Some(if adaptive { dt0 } else { v }),
+                tolerance: adaptive.then_some(v),
             }));
         }
     }

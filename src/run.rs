@@ -70,6 +70,21 @@ impl Overrides {
                     dt,
                     dt_min,
                 },
+                (
+                    StepperSpec::AdaptiveRkc {
+                        dt_min,
+                        spectral_radius,
+                        error_norm,
+                        ..
+                    },
+                    StepperSpec::AdaptiveRkc { tolerance, dt, .. },
+                ) => StepperSpec::AdaptiveRkc {
+                    tolerance,
+                    dt,
+                    dt_min,
+                    spectral_radius,
+                    error_norm,
+                },
                 (_, spec) => spec,
             };
         }
@@ -206,6 +221,17 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
             dt_min,
             s.guard.max_displacement,
         )),
+        StepperSpec::AdaptiveRkc {
+            tolerance,
+            dt,
+            dt_min,
+            spectral_radius,
+            error_norm,
+        } => Box::new(
+            crate::integrate::AdaptiveRkc::new(tolerance, dt, dt_min, s.guard.max_displacement)
+                .with_estimate(spectral_radius)
+                .with_norm(error_norm),
+        ),
     };
     let snapshot_every = s
         .output

@@ -95,10 +95,48 @@ pub enum StepperSpec {
         #[serde(default = "default_dt_min")]
         dt_min: f64,
     },
+    /// Second-order RKC with the embedded error estimate and step-size
+    /// control of Sommeijer, Shampine & Verwer (1998): each step's local
+    /// error `0.8 (y_n − y_{n+1}) + 0.4 h (F_n + F_{n+1})`, measured at rod
+    /// points in `d` (`|Δr| + |Δθ| l/2` per cell) and reduced over the cells
+    /// by `error_norm`, is kept below `tolerance` per step; a step above it,
+    /// or one that breaks the guard's move limit, is rejected and retried
+    /// smaller. The stage count follows the spectral radius of the contact
+    /// mechanics (`spectral_radius`). Steps end exactly on output frames
+    /// and just past the next division.
+    AdaptiveRkc {
+        /// Largest local error per step, in `d` (default 1e-2: on the
+        /// droplet at 1,800 cells about as accurate as fixed-step RKC at
+        /// dt = 0.8, BENCHMARKS.md).
+        #[serde(default = "default_rkc_tolerance")]
+        tolerance: f64,
+        /// First step size (default 0.005).
+        #[serde(default = "default_dt")]
+        dt: f64,
+        /// Smallest step before the run fails (default 1e-9).
+        #[serde(default = "default_dt_min")]
+        dt_min: f64,
+        /// How the spectral radius that sets the stage count is bounded:
+        /// `PowerIteration` (default: a warm-started power iteration every
+        /// 25 accepted steps and after a rejection, ×1.2, capped by the
+        /// Gershgorin bound) or `Gershgorin` (the bound at every step).
+        #[serde(default)]
+        spectral_radius: crate::integrate::SpectralEstimate,
+        /// How the cells' errors become one number: `Rms` (default, the
+        /// RKC code's root mean square over the cells) or `Max` (the
+        /// largest, as adaptive-heun; the contacts' torque jumps make it
+        /// take very small steps on large colonies, BENCHMARKS.md).
+        #[serde(default)]
+        error_norm: crate::integrate::ErrorNorm,
+    },
 }
 
 fn default_tolerance() -> f64 {
     1e-6
+}
+
+fn default_rkc_tolerance() -> f64 {
+    1e-2
 }
 
 fn default_dt() -> f64 {
@@ -111,7 +149,7 @@ fn default_dt_min() -> f64 {
 
 impl StepperSpec {
     /// Names accepted by `--stepper`, with a line on each.
-    pub const NAMES: [(&'static str, &'static str); 4] = [
+    pub const NAMES: [(&'static str, &'static str); 5] = [
         ("euler", "forward Euler, fixed step (the paper's method)"),
         ("heun", "Heun / explicit trapezoidal RK2, fixed step"),
         (
@@ -121,6 +159,10 @@ impl StepperSpec {
         (
             "adaptive-heun",
             "Heun with an embedded Euler error estimate, adaptive step",
+        ),
+        (
+            "adaptive-rkc",
+            "RKC2 with the SSV98 embedded error estimate, adaptive step and stages",
         ),
     ];
 
@@ -136,6 +178,13 @@ impl StepperSpec {
                 dt,
                 dt_min: default_dt_min(),
             }),
+            "adaptive-rkc" => Some(StepperSpec::AdaptiveRkc {
+                tolerance: tolerance.unwrap_or_else(default_rkc_tolerance),
+                dt,
+                dt_min: default_dt_min(),
+                spectral_radius: Default::default(),
+                error_norm: Default::default(),
+            }),
             _ => None,
         }
     }
@@ -146,14 +195,16 @@ impl StepperSpec {
             StepperSpec::Euler { dt }
             | StepperSpec::Heun { dt }
             | StepperSpec::Rkc { dt }
-            | StepperSpec::AdaptiveHeun { dt, .. } => dt,
+            | StepperSpec::AdaptiveHeun { dt, .. }
+            | StepperSpec::AdaptiveRkc { dt, .. } => dt,
         }
     }
 
     /// The error tolerance of an adaptive method.
     pub fn tolerance(&self) -> Option<f64> {
         match *self {
-            StepperSpec::AdaptiveHeun { tolerance, .. } => Some(tolerance),
+            StepperSpec::AdaptiveHeun { tolerance, .. }
+            | StepperSpec::AdaptiveRkc { tolerance, .. } => Some(tolerance),
             _ => None,
         }
     }
@@ -165,6 +216,7 @@ impl StepperSpec {
             StepperSpec::Heun { .. } => "heun",
             StepperSpec::Rkc { .. } => "rkc",
             StepperSpec::AdaptiveHeun { .. } => "adaptive-heun",
+            StepperSpec::AdaptiveRkc { .. } => "adaptive-rkc",
         }
     }
 }
@@ -518,6 +570,12 @@ impl ScenarioSettings {
             tolerance,
             dt,
             dt_min,
+        }
+        | StepperSpec::AdaptiveRkc {
+            tolerance,
+            dt,
+            dt_min,
+            ..
         } = self.stepper
         {
             positive(tolerance, "stepper.tolerance")?;
@@ -776,5 +834,43 @@ mod tests {
         let mut s = settings("()");
         s.populations[1].name = "B C".into();
         assert!(s.validate().unwrap_err().contains("populations[1].name"));
+    }
+
+    #[test]
+    fn adaptive_rkc_parses_with_defaults_and_is_validated() {
+        let s = settings("(stepper: AdaptiveRkc())");
+        assert_eq!(
+            s.stepper,
+            StepperSpec::AdaptiveRkc {
+                tolerance: 1e-2,
+                dt: 0.005,
+                dt_min: 1e-9,
+                spectral_radius: crate::integrate::SpectralEstimate::PowerIteration,
+                error_norm: crate::integrate::ErrorNorm::Rms,
+            }
+        );
+        assert_eq!(s.stepper.name(), "adaptive-rkc");
+        assert_eq!(s.stepper.tolerance(), Some(1e-2));
+        assert_eq!(
+            StepperSpec::from_name("adaptive-rkc", 0.005, None),
+            Some(s.stepper)
+        );
+        let s = settings(
+            "(stepper: AdaptiveRkc(tolerance: 1e-3, spectral_radius: Gershgorin, error_norm: Max))",
+        );
+        assert!(s.validate().is_ok());
+        assert!(matches!(
+            s.stepper,
+            StepperSpec::AdaptiveRkc {
+                spectral_radius: crate::integrate::SpectralEstimate::Gershgorin,
+                error_norm: crate::integrate::ErrorNorm::Max,
+                ..
+            }
+        ));
+        let s = settings("(stepper: AdaptiveRkc(tolerance: -1))");
+        assert!(s.validate().unwrap_err().contains("stepper.tolerance"));
+        let s = settings("(stepper: AdaptiveRkc(dt: 1e-3, dt_min: 1e-2))");
+        assert!(s.validate().unwrap_err().contains("stepper.dt_min"));
+        assert!(StepperSpec::NAMES.iter().any(|n| n.0 == "adaptive-rkc"));
     }
 }

@@ -88,6 +88,7 @@ fn stepper_ron(method: &str, dt: f64, tol: Option<f64>) -> String {
         "euler" => format!("Euler(dt: {dt})"),
         "heun" => format!("Heun(dt: {dt})"),
         "rkc" => format!("Rkc(dt: {dt})"),
+        "adaptive-rkc" => format!("AdaptiveRkc(tolerance: {}, dt: {dt})", tol.unwrap_or(1e-2)),
         _ => format!("AdaptiveHeun(tolerance: {}, dt: {dt})", tol.unwrap_or(1e-6)),
     }
 }
@@ -302,7 +303,7 @@ fn write_charts(rows: &[StabilityRow], opts: &StabilityOptions) -> Result<(), Ru
     let fixed: Vec<&String> = opts
         .methods
         .iter()
-        .filter(|m| *m != "adaptive-heun")
+        .filter(|m| !m.starts_with("adaptive-"))
         .collect();
     if !fixed.is_empty() {
         save(
@@ -317,7 +318,7 @@ fn write_charts(rows: &[StabilityRow], opts: &StabilityOptions) -> Result<(), Ru
     let adaptive: Vec<&String> = opts
         .methods
         .iter()
-        .filter(|m| *m == "adaptive-heun")
+        .filter(|m| m.starts_with("adaptive-"))
         .collect();
     if !adaptive.is_empty() {
         save(

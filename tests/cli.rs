@@ -742,6 +742,13 @@ fn help_lists_every_option() {
         assert!(text.contains(opt), "--help does not mention {opt}:\n{text}");
     }
     assert!(text.contains("Exit codes"), "--help: {text}");
+    // Every stepper is listed.
+    for name in ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"] {
+        assert!(
+            text.contains(name),
+            "--help does not list the stepper {name}"
+        );
+    }
 }
 
 // ---------------------------------------------------------------- steppers
@@ -809,6 +816,38 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
 }
 
 #[test]
+fn adaptive_rkc_rejects_a_first_step_that_breaks_the_guard_and_completes() {
+    // A first step of 50 time units (half a division time of smoke.ron):
+    // the trial moves rods past the guard's 0.1 d, so it is rejected and
+    // retried smaller; the run completes and counts its rejections.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("adaptive-rkc");
+    let o = run_smoke(&out, &["--stepper", "adaptive-rkc", "--dt", "50"]);
+    assert_success(&o, "adaptive-rkc from dt = 50");
+    let last = read(&out.join("observables.csv"))
+        .lines()
+        .last()
+        .unwrap()
+        .to_string();
+    let n: u64 = last.split(',').nth(3).unwrap().parse().unwrap();
+    assert!(
+        n >= SMOKE_STOP_CELLS,
+        "adaptive-rkc run stopped early: {last}"
+    );
+    let timing = Csv::read(&out.join("timing.csv"));
+    let rejected: u64 = (0..timing.rows.len())
+        .map(|r| timing.int(r, "rejected_steps"))
+        .sum();
+    assert!(rejected >= 1, "no step was rejected");
+    // The file's run.ron names the method and its tolerance.
+    let ron = read(&out.join("run.ron"));
+    assert!(
+        ron.contains("AdaptiveRkc") && ron.contains("tolerance"),
+        "{ron}"
+    );
+}
+
+#[test]
 fn the_lineage_tree_is_the_same_for_every_method() {
     let dir = tempfile::tempdir().unwrap();
     let ids = |text: &str| -> BTreeSet<(String, String, String)> {
@@ -839,6 +878,7 @@ fn the_lineage_tree_is_the_same_for_every_method() {
             vec!["--stepper", "adaptive-heun", "--tolerance", "1e-4"],
         ),
         ("rkc", vec!["--stepper", "rkc"]),
+        ("adaptive-rkc", vec!["--stepper", "adaptive-rkc"]),
     ] {
         let out = dir.path().join(name);
         let mut args = extra.clone();
@@ -856,6 +896,11 @@ fn the_lineage_tree_is_the_same_for_every_method() {
     assert_eq!(
         runs[0], runs[4],
         "euler and rkc lineages differ at the same step"
+    );
+    assert_eq!(
+        ids(&runs[0]),
+        ids(&runs[5]),
+        "the adaptive-rkc tree differs"
     );
     assert!(ids(&runs[0]).len() > 20, "too few cells to tell");
     let (a, b) = (births(&runs[0]), births(&runs[2]));
@@ -1198,6 +1243,8 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
         OsStr::new("0.5"),
         OsStr::new("--adaptive-tolerance"),
         OsStr::new("1e-4"),
+        OsStr::new("--rkc-tolerance"),
+        OsStr::new("1e-2"),
         OsStr::new("-q"),
     ]);
     assert_success(&o, "colony accuracy");
@@ -1237,6 +1284,16 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
         .position(|r| r[1] == "adaptive-heun" && r[3] == "0.0001")
         .expect("the adaptive row");
     acc.int(a, "rejected_steps");
+    // So does adaptive RKC, with more evaluations than steps (stages).
+    let k = acc
+        .rows
+        .iter()
+        .position(|r| r[1] == "adaptive-rkc" && r[3] == "0.01")
+        .expect("the adaptive-rkc row");
+    assert_eq!(acc.int(k, "stable"), 1);
+    acc.int(k, "rejected_steps");
+    assert!(acc.int(k, "force_evaluations") > 2 * acc.int(k, "steps"));
+    assert!(acc.float(k, "position_rms").is_finite());
     // Observables and their errors for the scenario's default measurements.
     acc.col("radial_order_error");
     acc.col("heterozygosity_balanced_error");
@@ -1252,7 +1309,7 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
         "accuracy_radial_order",
         "accuracy_heterozygosity_balanced",
     ] {
-        assert_chart(&out, stem, &["euler", "rkc"]);
+        assert_chart(&out, stem, &["euler", "rkc", "adaptive-rkc"]);
     }
 }
 
@@ -1281,14 +1338,20 @@ fn stability_finds_where_euler_breaks_down_and_rkc_does_not() {
         OsStr::new("--sizes"),
         OsStr::new("60"),
         OsStr::new("--methods"),
-        OsStr::new("euler,rkc"),
+        OsStr::new("euler,rkc,adaptive-rkc"),
         OsStr::new("--probe-steps"),
         OsStr::new("20"),
         OsStr::new("-q"),
     ]);
     assert_success(&o, "colony stability");
     let s = Csv::read(&out.join("stability.csv"));
-    assert_eq!(s.rows.len(), 2);
+    assert_eq!(s.rows.len(), 3);
+    // The adaptive method completes at every tolerance of its ladder (up
+    // to 10 d per step): it shrinks its step instead of failing.
+    let a = s.rows.iter().position(|r| r[0] == "adaptive-rkc").unwrap();
+    assert_eq!(s.float(a, "largest_stable"), 10.0);
+    assert_eq!(s.rows[a][s.col("first_unstable")], "");
+    assert_chart(&out, "stability_adaptive", &["adaptive-rkc, 60 cells"]);
     let euler = s.rows.iter().position(|r| r[0] == "euler").unwrap();
     let rkc = s.rows.iter().position(|r| r[0] == "rkc").unwrap();
     let stable = s.float(euler, "largest_stable");
