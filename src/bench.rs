@@ -132,53 +132,34 @@ pub fn colonies_from(
 }
 
 /// `copies` copies of the cells of snapshot `path` on a square lattice,
-/// 10 d apart. Populations are matched by name to the benchmark's (A, B).
+/// 10 d apart, read as `cells_from_file` reads them (populations matched by
+/// name to the benchmark's A and B).
 pub fn tiled(path: &std::path::Path, copies: usize) -> Result<Colony, RunError> {
-    let name = path.display();
-    let bad = |e: String| RunError::Input(format!("bench --tile: {name}: {e}"));
-    let mut reader = csv::Reader::from_path(path).map_err(|e| bad(e.to_string()))?;
-    let headers = reader.headers().map_err(|e| bad(e.to_string()))?.clone();
-    let col = |c: &str| {
-        headers
-            .iter()
-            .position(|h| h == c)
-            .ok_or_else(|| bad(format!("no column `{c}`")))
+    let s = load(&scenario_text(1e4, "Euler(dt: 0.005)", ""))?;
+    let populations = s.settings.population_table();
+    let ctx = ScenarioContext {
+        physics: &s.settings.physics,
+        populations: &populations,
+        seed: s.settings.seed,
+        base_dir: std::path::Path::new("."),
     };
-    let cols = [col("x")?, col("y")?, col("theta")?, col("length")?];
-    let pop_col = col("population")?;
-    let mut cells = Vec::new();
-    for record in reader.records() {
-        let record = record.map_err(|e| bad(e.to_string()))?;
-        let mut v = [0.0; 4];
-        for (slot, &c) in v.iter_mut().zip(&cols) {
-            *slot = record
-                .get(c)
-                .and_then(|x| x.parse().ok())
-                .ok_or_else(|| bad(format!("row {}: not a number", cells.len() + 1)))?;
-        }
-        let pop = match record.get(pop_col) {
-            Some("A") => 0,
-            Some("B") => 1,
-            other => return Err(bad(format!("population {other:?} is not A or B"))),
-        };
-        cells.push((v[0], v[1], v[2], v[3], pop));
-    }
+    let cells = crate::plugins::from_file::read_snapshot(path, &ctx, false)
+        .map_err(|e| RunError::Input(format!("bench --tile: {e}")))?;
     let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
     for c in &cells {
-        let half = 0.5 * c.3 + 1.0;
-        lo = lo.min(DVec2::new(c.0 - half, c.1 - half));
-        hi = hi.max(DVec2::new(c.0 + half, c.1 + half));
+        let half = DVec2::splat(0.5 * c.len + 1.0);
+        lo = lo.min(c.pos - half);
+        hi = hi.max(c.pos + half);
     }
     let pitch = (hi - lo).max_element() + 10.0;
     let side = (copies as f64).sqrt().ceil() as usize;
     let mut out = Vec::with_capacity(cells.len() * copies);
     for k in 0..copies {
         let shift = pitch * DVec2::new((k % side) as f64, (k / side) as f64);
-        out.extend(
-            cells
-                .iter()
-                .map(|&(x, y, th, l, p)| (x + shift.x, y + shift.y, th, l, p)),
-        );
+        out.extend(cells.iter().map(|c| {
+            let p = c.pos + shift;
+            (p.x, p.y, c.theta, c.len, c.pop)
+        }));
     }
     Ok(Colony::Saved(out))
 }
