@@ -93,8 +93,9 @@ enum Command {
         /// Take the colonies from a finished run's snapshots instead of
         /// growing them: for each of --cells, the first snapshot with at
         /// least that many cells (grow the run at the paper's rate, e.g.
-        /// `colony --scenario scenarios/droplet.ron --stepper rkc --dt 0.8`,
-        /// for the paper's contact density at every size).
+        /// `colony --scenario scenarios/droplet.ron --stepper adaptive-rkc`,
+        /// for the paper's contact density at every size; `--stepper rkc
+        /// --dt 0.8` is faster but stops on the step guard near 3,000 cells).
         #[arg(long, value_name = "RUN_DIR")]
         from: Option<PathBuf>,
         /// With --from: reach sizes beyond the run's largest snapshot with
