@@ -415,10 +415,8 @@ pub fn compare(
             .filter_map(|r| r.observables.get(name).copied())
             .collect();
         if vals.len() >= 2 {
-            let n = vals.len() as f64;
-            let mean = vals.iter().sum::<f64>() / n;
-            let var = vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
-            spread.insert(name.clone(), (mean, var.sqrt(), vals.len()));
+            let (mean, sd) = mean_sd(&vals);
+            spread.insert(name.clone(), (mean, sd, vals.len()));
         }
     }
     let report = AccuracyReport {
@@ -574,11 +572,9 @@ fn mean_sd(vals: &[f64]) -> (f64, f64) {
 }
 
 /// The ensemble of each rung against the reference's (the reference run and
-/// the band), observable by observable.
+/// the band, whose mean and spread [`AccuracyReport::spread`] holds),
+/// observable by observable.
 pub fn ensemble_rows(report: &AccuracyReport) -> Vec<EnsembleRow> {
-    let reference: Vec<&RunResult> = std::iter::once(&report.reference)
-        .chain(report.band.iter())
-        .collect();
     report
         .ladder
         .iter()
@@ -588,21 +584,17 @@ pub fn ensemble_rows(report: &AccuracyReport) -> Vec<EnsembleRow> {
             let done: Vec<&&RunResult> = runs.iter().filter(|r| r.failure.is_none()).collect();
             let walls: Vec<f64> = done.iter().map(|r| r.wall.as_secs_f64()).collect();
             let mut observables = BTreeMap::new();
-            for (name, &(_, spread, _)) in &report.spread {
+            for (name, &(mr, sdr, nr)) in &report.spread {
                 let vals: Vec<f64> = done
                     .iter()
                     .filter_map(|r| r.observables.get(name).copied())
                     .collect();
-                let refs: Vec<f64> = reference
-                    .iter()
-                    .filter_map(|r| r.observables.get(name).copied())
-                    .collect();
-                if vals.is_empty() || refs.len() < 2 {
+                if vals.is_empty() {
                     continue;
                 }
-                let ((m, sd), (mr, sdr)) = (mean_sd(&vals), mean_sd(&refs));
-                let se = (sd * sd / vals.len() as f64 + sdr * sdr / refs.len() as f64).sqrt();
-                observables.insert(name.clone(), (m, m - mr, se, spread));
+                let (m, sd) = mean_sd(&vals);
+                let se = (sd * sd / vals.len() as f64 + sdr * sdr / nr as f64).sqrt();
+                observables.insert(name.clone(), (m, m - mr, se, sdr));
             }
             EnsembleRow {
                 rung: first.rung.clone(),

@@ -201,9 +201,7 @@ pub fn euler_update(
         .zip(state.len.chunks_mut(chunk))
         .zip(state.rate.chunks(chunk))
         .zip(forces.force.chunks(chunk).zip(forces.torque.chunks(chunk)));
-    let pool = dynamics
-        .pool
-        .filter(|_| n >= crate::mechanics::parallel_min_cells());
+    let pool = crate::mechanics::pool_for(dynamics.pool, n);
     crate::parallel::map_items(pool, items, |((((pos, theta), len), rate), (f, t))| {
         let mut max_move: f64 = 0.0;
         for i in 0..pos.len() {

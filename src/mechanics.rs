@@ -206,6 +206,12 @@ pub fn parallel_min_cells() -> usize {
     })
 }
 
+/// `pool` for a pass over `n` cells: `None` below [`parallel_min_cells`],
+/// where a second thread costs more than it saves.
+pub fn pool_for(pool: Option<&TaskPool>, n: usize) -> Option<&TaskPool> {
+    pool.filter(|_| n >= parallel_min_cells())
+}
+
 /// Where the force kernel finds each rod's partners: a scan of the grid,
 /// or a neighbour list (see [`crate::neighbour_list::NeighbourList`]).
 #[derive(Clone, Copy)]
@@ -319,13 +325,9 @@ impl ContactForces {
             .enumerate();
         // Chunks go to tasks in contiguous groups (crate::parallel), so a
         // task's rods are near each other in the grid's sorted order.
-        crate::parallel::map_items(
-            pool.filter(|_| n >= parallel_min_cells()),
-            work,
-            |(c, (out, scratch))| {
-                chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
-            },
-        );
+        crate::parallel::map_items(pool_for(pool, n), work, |(c, (out, scratch))| {
+            chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
+        });
         self.max_overlap = 0.0;
         for scratch in &self.chunks[..chunks] {
             self.max_overlap = self.max_overlap.max(scratch.max_overlap);

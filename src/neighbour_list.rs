@@ -11,8 +11,7 @@
 
 use crate::geometry::closest_points_segments;
 use crate::mechanics::{
-    Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_in,
-    parallel_min_cells,
+    Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_in, pool_for,
 };
 use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod};
 use crate::parallel::{PASS_CHUNK, map_items};
@@ -71,7 +70,7 @@ impl NeighbourList {
         let limit = 0.5 * self.skin * width;
         let r = &self.reference;
         let starts = (0..n).step_by(PASS_CHUNK);
-        let parts = map_items(pool.filter(|_| n >= parallel_min_cells()), starts, |lo| {
+        let parts = map_items(pool_for(pool, n), starts, |lo| {
             let mut valid = same_cells;
             for i in lo..(lo + PASS_CHUNK).min(n) {
                 let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
@@ -115,7 +114,7 @@ impl NeighbourList {
         let n = self.grid.rods.len();
         let grid = &self.grid;
         let starts = (0..n).step_by(KERNEL_CHUNK);
-        let parts = map_items(pool.filter(|_| n >= parallel_min_cells()), starts, |lo| {
+        let parts = map_items(pool_for(pool, n), starts, |lo| {
             let (mut counts, mut partners, mut near) = (Vec::new(), Vec::new(), Vec::new());
             for k in lo..(lo + KERNEL_CHUNK).min(n) {
                 let a = grid.rods[k];
@@ -174,16 +173,12 @@ impl NeighbourList {
             .rods
             .chunks_mut(PASS_CHUNK)
             .zip(source.chunks(PASS_CHUNK));
-        map_items(
-            pool.filter(|_| n >= parallel_min_cells()),
-            items,
-            |(rods, source)| {
-                for (rod, &i) in rods.iter_mut().zip(source) {
-                    let i = i as usize;
-                    *rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
-                }
-            },
-        );
+        map_items(pool_for(pool, n), items, |(rods, source)| {
+            for (rod, &i) in rods.iter_mut().zip(source) {
+                let i = i as usize;
+                *rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+            }
+        });
         Ok(())
     }
 
