@@ -723,6 +723,19 @@ fn refuses_to_overwrite_without_force() {
     );
 }
 
+/// Run `colony accuracy` on `scenarios/smoke.ron` into `out` (plus `extra` arguments).
+fn accuracy_smoke(out: &Path, extra: &[&str]) -> Output {
+    let mut args: Vec<&OsStr> = vec![
+        "accuracy".as_ref(),
+        "--scenario".as_ref(),
+        "scenarios/smoke.ron".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ];
+    args.extend(extra.iter().map(OsStr::new));
+    colony(args)
+}
+
 // ----------------------------------------------------------------------- help
 
 #[test]
@@ -1225,28 +1238,26 @@ fn lineage_analysis_agrees_with_the_run_and_its_lineage() {
 fn accuracy_compares_every_method_with_a_checked_reference() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("acc");
-    let o = colony([
-        OsStr::new("accuracy"),
-        OsStr::new("--scenario"),
-        OsStr::new("scenarios/smoke.ron"),
-        OsStr::new("--out"),
-        out.as_os_str(),
-        OsStr::new("--until-time"),
-        OsStr::new("0.5"),
-        OsStr::new("--band-seeds"),
-        OsStr::new("2"),
-        OsStr::new("--euler-dt"),
-        OsStr::new("0.025,0.05,0.1,0.8"),
-        OsStr::new("--heun-dt"),
-        OsStr::new("0.1"),
-        OsStr::new("--rkc-dt"),
-        OsStr::new("0.5"),
-        OsStr::new("--adaptive-tolerance"),
-        OsStr::new("1e-4"),
-        OsStr::new("--rkc-tolerance"),
-        OsStr::new("1e-2"),
-        OsStr::new("-q"),
-    ]);
+    let o = accuracy_smoke(
+        &out,
+        &[
+            "--until-time",
+            "0.5",
+            "--band-seeds",
+            "2",
+            "--euler-dt",
+            "0.025,0.05,0.1,0.8",
+            "--heun-dt",
+            "0.1",
+            "--rkc-dt",
+            "0.5",
+            "--adaptive-tolerance",
+            "1e-4",
+            "--rkc-tolerance",
+            "1e-2",
+            "-q",
+        ],
+    );
     assert_success(&o, "colony accuracy");
     let acc = Csv::read(&out.join("accuracy.csv"));
     let row = |role: &str, method: &str, dt: &str| {
@@ -1317,27 +1328,25 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
 fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("ens");
-    let o = colony([
-        OsStr::new("accuracy"),
-        OsStr::new("--scenario"),
-        OsStr::new("scenarios/smoke.ron"),
-        OsStr::new("--out"),
-        out.as_os_str(),
-        OsStr::new("--until-time"),
-        OsStr::new("0.5"),
-        OsStr::new("--seed"),
-        OsStr::new("7"),
-        OsStr::new("--band-seeds"),
-        OsStr::new("3"),
-        OsStr::new("--ladder-seeds"),
-        OsStr::new("3"),
-        OsStr::new("--methods"),
-        OsStr::new("euler,rkc"),
-        OsStr::new("--euler-dt"),
-        OsStr::new("0.05,0.8"),
-        OsStr::new("--rkc-dt"),
-        OsStr::new("0.5"),
-    ]);
+    let o = accuracy_smoke(
+        &out,
+        &[
+            "--until-time",
+            "0.5",
+            "--seed",
+            "7",
+            "--band-seeds",
+            "3",
+            "--ladder-seeds",
+            "3",
+            "--methods",
+            "euler,rkc",
+            "--euler-dt",
+            "0.05,0.8",
+            "--rkc-dt",
+            "0.5",
+        ],
+    );
     assert_success(&o, "colony accuracy --ladder-seeds 3");
     assert!(stderr(&o).contains("ensemble bias"), "{}", stderr(&o));
     let ens = Csv::read(&out.join("ensemble.csv"));
@@ -1382,17 +1391,10 @@ fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
         }
     }
     // More ladder seeds than band seeds is refused.
-    let o = colony([
-        OsStr::new("accuracy"),
-        OsStr::new("--scenario"),
-        OsStr::new("scenarios/smoke.ron"),
-        OsStr::new("--out"),
-        tmp.path().join("bad").as_os_str(),
-        OsStr::new("--band-seeds"),
-        OsStr::new("2"),
-        OsStr::new("--ladder-seeds"),
-        OsStr::new("3"),
-    ]);
+    let o = accuracy_smoke(
+        &tmp.path().join("bad"),
+        &["--band-seeds", "2", "--ladder-seeds", "3"],
+    );
     assert_input_error(&o, &["--ladder-seeds", "--band-seeds"]);
 }
 
