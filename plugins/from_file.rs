@@ -176,7 +176,7 @@ fn deepest_overlap(
     }
     let mut grid = NeighbourGrid::default();
     grid.rebuild(&state, d).ok()?;
-    let law = ContactLaw::new(d, ctx.physics.stiffness);
+    let law = ContactLaw::from_physics(ctx.physics);
     let mut worst: Option<(usize, usize, f64)> = None;
     for_each_contact(&grid, &law, |i, j, c| {
         if c.overlap > limit && worst.is_none_or(|w| c.overlap > w.2) {

@@ -25,16 +25,54 @@ pub struct ContactLaw {
     pub width: f64,
     /// `F0 · d^½`.
     pub prefactor: f64,
+    /// The near-parallel window `k`: a contact of overlap `h` counts as
+    /// nearly parallel while the gap changes by less than `k h` along the
+    /// rods' shared stretch; see [`contact`].
+    pub parallel_window: f64,
 }
 
 impl ContactLaw {
-    /// The law for width `d` and stiffness `F0`.
+    /// The law for width `d` and stiffness `F0`, with the default
+    /// near-parallel window ([`crate::params::DEFAULT_PARALLEL_WINDOW`]).
     pub fn new(width: f64, stiffness: f64) -> Self {
         Self {
             width,
             prefactor: stiffness * width.sqrt(),
+            parallel_window: crate::params::DEFAULT_PARALLEL_WINDOW,
         }
     }
+
+    /// The law of a run's physics.
+    pub fn from_physics(physics: &crate::params::Physics) -> Self {
+        Self {
+            parallel_window: physics.parallel_window,
+            ..Self::new(physics.width, physics.stiffness)
+        }
+    }
+}
+
+/// Where the contact force acts on two nearly parallel rods: the exact
+/// closest point moved towards the middle of the overlap of the two axes'
+/// projections (see [`contact`]). `s` is the exact closest point's position
+/// along `a`'s axis, `sin` is `|u_a × u_b|`; returns the new position.
+#[inline]
+fn near_parallel_point(a: &Rod, b: &Rod, s: f64, sin: f64, window: f64) -> f64 {
+    // b's axis projected onto a's: centre s0, half-extent h_b |cos|.
+    let s0 = a.u.dot(b.c - a.c);
+    let half = b.h * a.u.dot(b.u).abs();
+    let lo = (-a.h).max(s0 - half);
+    let hi = a.h.min(s0 + half);
+    let overlap = hi - lo;
+    // x = how far the gap changes along the overlap, in windows.
+    let x = overlap * sin;
+    if overlap <= 0.0 || x >= window || window <= 0.0 {
+        return s;
+    }
+    let x = x / window;
+    // Smoothstep weight: 1 (the middle) for parallel axes, 0 (the exact
+    // point) from one window on, with zero slope at both ends.
+    let w = (1.0 - x) * (1.0 - x) * (1.0 + 2.0 * x);
+    s + w * (0.5 * (lo + hi) - s)
 }
 
 /// One contact as seen from cell `a`.
@@ -42,9 +80,11 @@ impl ContactLaw {
 pub struct Contact {
     /// Force on `a` (the force on `b` is its negative).
     pub force: DVec2,
-    /// Contact point on `a`'s axis, `p_a`.
+    /// Where the force on `a` acts: the closest point `p_a` on `a`'s axis,
+    /// moved for nearly parallel axes (see [`contact`]).
     pub point: DVec2,
-    /// Contact point on `b`'s axis, `p_b` (where the reaction `−force` acts).
+    /// Where the reaction `−force` on `b` acts (`p_b`, moved alike); on the
+    /// line through `point` along `force`.
     pub other_point: DVec2,
     /// Overlap `h = d − δ > 0`.
     pub overlap: f64,
@@ -90,6 +130,26 @@ fn crossing_normal(a: &Rod, b: &Rod, point: DVec2) -> DVec2 {
 }
 
 /// The contact of rod `a` with rod `b`, or `None` when they do not overlap.
+///
+/// The overlap and the normal come from the exact closest points of the two
+/// axes. Where the force acts follows MODEL.md's rule for parallel *or nearly
+/// parallel* axes, "take the middle of the overlapping interval". Nearly
+/// parallel here means that the rods overlap along their whole shared
+/// stretch: the gap between the axes changes by less than the overlap `h`
+/// along the overlap `L_o` of one axis's projection on the other
+/// (`L_o |u_a × u_b| < k h`, `k` = [`ContactLaw::parallel_window`], default 1).
+/// There the point on each axis moves from the exact closest point towards
+/// the middle of `L_o`, all the way for parallel axes, by the smoothstep
+/// weight `(1 − x)²(1 + 2x)` of `x = L_o |u_a × u_b| / (k h)`; from `x = 1`
+/// on it is the exact closest point. So the torque is continuous in the rods'
+/// angle. With the exact point alone it jumps from one end of the overlap to
+/// the other as two rods lying side by side pass through parallel: the spin
+/// MODEL.md warns against, which also throws a large step of any explicit
+/// method across the jump (BENCHMARKS.md). The force (overlap and normal)
+/// is the exact one, and both rods' forces act on one line along the normal
+/// (through the middle of the two moved points), so they exert no net
+/// torque. `k = 0` is the exact closest point (exactly parallel axes still
+/// take the middle).
 #[inline]
 pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
     let d = law.width;
@@ -119,10 +179,24 @@ pub fn contact(a: &Rod, b: &Rod, law: &ContactLaw) -> Option<Contact> {
     };
     let overlap = d - dist;
     let magnitude = law.prefactor * overlap * overlap.sqrt();
+    let w = law.parallel_window * overlap;
+    let s_a = near_parallel_point(a, b, cp.s_a, sin, w);
+    let s_b = near_parallel_point(b, a, cp.s_b, sin, w);
+    let (point, other_point) = if s_a == cp.s_a && s_b == cp.s_b {
+        (cp.on_a, cp.on_b)
+    } else {
+        // One line of action for both rods, through the middle of the two
+        // moved points along the exact normal: the forces stay equal and
+        // opposite on a common line (no net torque), and the result is the
+        // same from either side of the pair.
+        let middle = 0.5 * ((a.c + s_a * a.u) + (b.c + s_b * b.u));
+        let half = 0.5 * dist * normal;
+        (middle + half, middle - half)
+    };
     Some(Contact {
         force: magnitude * normal,
-        point: cp.on_a,
-        other_point: cp.on_b,
+        point,
+        other_point,
         overlap,
     })
 }
@@ -457,6 +531,109 @@ mod tests {
             torque < 0.0,
             "pushing down right of centre turns a clockwise"
         );
+    }
+
+    /// The torque of `b`'s contact on `a`, about `a`'s centre.
+    fn torque_on(a: &Rod, b: &Rod, law: &ContactLaw) -> f64 {
+        let c = contact(a, b, law).unwrap();
+        (c.point - a.c).perp_dot(c.force)
+    }
+
+    #[test]
+    fn torque_is_continuous_as_side_by_side_rods_pass_through_parallel() {
+        // b (length 4) lies beside a (length 6), shifted along it, and turns
+        // through parallel. With the exact closest point the force jumps from
+        // one end of the overlap to the other: the torque on a flips. With the
+        // near-parallel window it passes smoothly through the parallel value.
+        let a = Rod::new(DVec2::ZERO, 0.0, 6.0, 1.0);
+        let b_at = |angle: f64| Rod::new(DVec2::new(1.0, 0.95), angle, 4.0, 1.0);
+        let exact = ContactLaw {
+            parallel_window: 0.0,
+            ..law()
+        };
+        let parallel = torque_on(&a, &b_at(0.0), &law());
+        assert_eq!(parallel, torque_on(&a, &b_at(0.0), &exact));
+        let force = contact(&a, &b_at(0.0), &law()).unwrap().force.length();
+        for angle in [1e-9, 1e-6, 1e-4] {
+            let jump = torque_on(&a, &b_at(angle), &exact) - torque_on(&a, &b_at(-angle), &exact);
+            // The points sit at the two ends of the 3 d overlap.
+            assert!(jump.abs() > 2.5 * force, "angle {angle}: jump {jump}");
+            for side in [angle, -angle] {
+                let t = torque_on(&a, &b_at(side), &law());
+                // The overlap (0.05 d at parallel) changes by up to 1.5 d ×
+                // angle, so the force by 1.5 × that / 0.05; the lever arm
+                // moves from the middle by at most 3 d × 3 (3 d angle / h)².
+                assert!(
+                    (t - parallel).abs() < force * (50.0 * angle + 9.0 * (60.0 * angle).powi(2)),
+                    "angle {side}: torque {t} against {parallel} at parallel"
+                );
+            }
+        }
+        // From one window on (3 d × sin > h, the overlap at the nearer end,
+        // 0.05 d + 1.5 d × sin), the exact point again.
+        for angle in [0.05_f64, 0.1, -0.06] {
+            assert_eq!(
+                contact(&a, &b_at(angle), &law()),
+                contact(&a, &b_at(angle), &exact)
+            );
+        }
+    }
+
+    #[test]
+    fn the_window_moves_only_where_the_force_acts() {
+        // Random overlapping pairs, many of them nearly parallel: the force
+        // and overlap are the exact ones, both points lie on one line along
+        // the force, the pair seen from b mirrors it, and the points differ
+        // from the exact closest points only inside the window.
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(17);
+        let exact = ContactLaw {
+            parallel_window: 0.0,
+            ..law()
+        };
+        let (mut moved, mut checked) = (0, 0);
+        while checked < 5000 {
+            let angle = rng.random_range(0.0..6.3);
+            let turn = match checked % 3 {
+                0 => rng.random_range(-1e-3..1e-3),
+                1 => rng.random_range(-0.05..0.05),
+                _ => rng.random_range(0.0..6.3),
+            };
+            let a = Rod::new(DVec2::ZERO, angle, rng.random_range(1.0..10.0), 1.0);
+            let b = Rod::new(
+                DVec2::new(rng.random_range(-5.0..5.0), rng.random_range(-1.5..1.5)),
+                angle + turn,
+                rng.random_range(1.0..10.0),
+                1.0,
+            );
+            let (Some(c), Some(e)) = (contact(&a, &b, &law()), contact(&a, &b, &exact)) else {
+                assert!(contact(&a, &b, &law()).is_none() && contact(&a, &b, &exact).is_none());
+                continue;
+            };
+            checked += 1;
+            assert_eq!((c.force, c.overlap), (e.force, e.overlap));
+            let line = (c.point - c.other_point).perp_dot(c.force);
+            assert!(
+                line.abs() < 1e-12 * c.force.length().max(1e-300),
+                "off the line: {line}"
+            );
+            let mirror = contact(&b, &a, &law()).unwrap();
+            assert!((mirror.force + c.force).length() < 1e-12 * c.force.length());
+            assert!((mirror.point - c.other_point).length() < 1e-12);
+            assert!((mirror.other_point - c.point).length() < 1e-12);
+            if c != e {
+                moved += 1;
+                // The overlap of one axis's projection on the other, seen
+                // from either rod.
+                let overlap_len = |p: &Rod, q: &Rod| {
+                    let (s0, half) = (p.u.dot(q.c - p.c), q.h * p.u.dot(q.u).abs());
+                    p.h.min(s0 + half) - (-p.h).max(s0 - half)
+                };
+                let sin = a.u.perp_dot(b.u).abs();
+                let inside = overlap_len(&a, &b).min(overlap_len(&b, &a)) * sin;
+                assert!(inside < c.overlap, "moved outside the window ({inside})");
+            }
+        }
+        assert!(moved > 500, "only {moved} pairs inside the window");
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! | `F0` | [`Physics::stiffness`] | 100 | contact stiffness in `F0·d^½·h^{3/2}` |
 //! | `ζ` | [`Physics::friction`] | 1 | friction per unit length |
 //! | `T` | [`Physics::division_time`] | 1e4 | division time, the unit of every `t/T` |
+//! | `k` | [`Physics::parallel_window`] | 1 | near-parallel window, in units of a contact's overlap |
 
 use bevy_ecs::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -22,7 +23,17 @@ pub struct Physics {
     pub friction: f64,
     /// Division time `T` in time units (default 1e4 = the paper's 2e6 steps of 0.005).
     pub division_time: f64,
+    /// Near-parallel window `k` (default [`DEFAULT_PARALLEL_WINDOW`]): two
+    /// rods in contact with overlap `h` count as nearly parallel while the
+    /// gap between their axes changes by less than `k h` along their shared
+    /// stretch, and there the force acts towards the middle of that stretch
+    /// (MODEL.md's rule for parallel axes, made continuous; see
+    /// [`crate::mechanics::contact`]). 0 gives the exact closest point.
+    pub parallel_window: f64,
 }
+
+/// The default near-parallel window `k`, in units of the contact's overlap.
+pub const DEFAULT_PARALLEL_WINDOW: f64 = 1.0;
 
 impl Default for Physics {
     fn default() -> Self {
@@ -31,6 +42,7 @@ impl Default for Physics {
             stiffness: 100.0,
             friction: 1.0,
             division_time: 1e4,
+            parallel_window: DEFAULT_PARALLEL_WINDOW,
         }
     }
 }

@@ -129,7 +129,7 @@ pub fn pack_world(world: &mut World) -> CellState {
 /// (in `d`), as `(entity, entity, overlap)`, deepest first.
 pub fn overlapping_pairs(world: &mut World, tolerance: f64) -> Vec<(Entity, Entity, f64)> {
     let physics = world.resource::<Physics>().clone();
-    let law = ContactLaw::new(physics.width, physics.stiffness);
+    let law = ContactLaw::from_physics(&physics);
     let state = pack_world(world);
     let mut grid = NeighbourGrid::default();
     if grid.rebuild(&state, physics.width).is_err() {
@@ -168,7 +168,7 @@ pub fn relax_while_growing(
     max_steps: usize,
 ) -> Result<usize, String> {
     let physics = world.resource::<Physics>().clone();
-    let law = ContactLaw::new(physics.width, physics.stiffness);
+    let law = ContactLaw::from_physics(&physics);
     let mut state = pack_world(world);
     let mut grid = NeighbourGrid::default();
     let mut forces = ContactForces::default();

@@ -240,7 +240,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
     app.insert_resource(s.physics.clone())
         .insert_resource(populations.clone())
         .insert_resource(RunSeed(s.seed))
-        .insert_resource(Law(ContactLaw::new(s.physics.width, s.physics.stiffness)))
+        .insert_resource(Law(ContactLaw::from_physics(&s.physics)))
         .insert_resource(ActiveStepper(stepper))
         .insert_resource(crate::engine::StepGuard(s.guard))
         .insert_resource(StopRule {

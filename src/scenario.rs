@@ -524,6 +524,12 @@ impl ScenarioSettings {
         positive(p.friction, "physics.friction")?;
         positive(p.division_time, "physics.division_time")?;
         check(
+            p.parallel_window.is_finite() && (0.0..=10.0).contains(&p.parallel_window),
+            "physics.parallel_window",
+            "a number in [0, 10] (in units of the contact's overlap)",
+            p.parallel_window,
+        )?;
+        check(
             !self.populations.is_empty(),
             "populations",
             "a non-empty list",
@@ -834,6 +840,14 @@ mod tests {
         let mut s = settings("()");
         s.populations[1].name = "B C".into();
         assert!(s.validate().unwrap_err().contains("populations[1].name"));
+        for bad in [-0.5, f64::NAN, 11.0] {
+            let s = settings(&format!("(physics: (parallel_window: {bad:?}))"));
+            let e = s.validate().unwrap_err();
+            assert!(e.contains("physics.parallel_window"), "{e}");
+        }
+        let s = settings("(physics: (parallel_window: 0))");
+        assert_eq!(s.physics.parallel_window, 0.0);
+        assert!(s.validate().is_ok());
     }
 
     #[test]
