@@ -400,10 +400,28 @@ pub fn compare(
     let mut ladder_runs = Vec::new();
     let mut ensembles = Vec::new();
     for rung in &ladder {
-        ladder_runs.push(go(rung, seed0, "")?);
+        // A rung that is the reference itself (e.g. euler at the paper's step
+        // as both) would repeat the reference's runs bit for bit: reuse them.
+        let at = |k: u64| -> Result<RunResult, RunError> {
+            if *rung == reference {
+                say(&format!(
+                    "{} seed {}: the reference's run, reused",
+                    rung.label(),
+                    seed0 + k
+                ));
+                Ok(if k == 0 {
+                    reference_run.clone()
+                } else {
+                    band[k as usize - 1].clone()
+                })
+            } else {
+                go(rung, seed0 + k, "")
+            }
+        };
+        ladder_runs.push(at(0)?);
         let mut more = Vec::new();
         for k in 1..opts.ladder_seeds as u64 {
-            more.push(go(rung, seed0 + k, "")?);
+            more.push(at(k)?);
         }
         ensembles.push(more);
     }

@@ -142,7 +142,8 @@ enum Command {
         /// first division times, where single runs diverge chaotically.
         #[arg(long, default_value_t = 1, value_name = "N")]
         ladder_seeds: usize,
-        /// Reference method.
+        /// Reference method. A ladder rung with the reference's method and
+        /// step reuses the reference's runs instead of repeating them.
         #[arg(long, default_value = "heun", value_parser = ["euler", "heun", "rkc"])]
         reference: String,
         /// Reference step [default: the scenario's].

@@ -1398,6 +1398,68 @@ fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
     assert_input_error(&o, &["--ladder-seeds", "--band-seeds"]);
 }
 
+#[test]
+fn accuracy_reuses_the_reference_runs_for_a_rung_that_is_the_reference() {
+    // Euler at the reference's own step is the reference, bit for bit: its
+    // runs are not repeated but taken from the reference and the band.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("reuse");
+    let o = accuracy_smoke(
+        &out,
+        &[
+            "--until-time",
+            "0.3",
+            "--seed",
+            "3",
+            "--reference",
+            "euler",
+            "--reference-dt",
+            "0.05",
+            "--band-seeds",
+            "2",
+            "--ladder-seeds",
+            "2",
+            "--methods",
+            "euler",
+            "--euler-dt",
+            "0.05,0.1",
+        ],
+    );
+    assert_success(&o, "colony accuracy with euler as reference and rung");
+    let err = stderr(&o);
+    for seed in [3, 4] {
+        assert!(
+            err.contains(&format!(
+                "euler_dt0.05 seed {seed}: the reference's run, reused"
+            )),
+            "{err}"
+        );
+        assert!(
+            !out.join("runs")
+                .join(format!("euler_dt0.05_seed{seed}"))
+                .exists()
+        );
+        assert!(
+            out.join("runs")
+                .join(format!("euler_dt0.1_seed{seed}"))
+                .exists()
+        );
+    }
+    let acc = Csv::read(&out.join("accuracy.csv"));
+    let row = |role: &str, dt: &str| {
+        (0..acc.rows.len())
+            .find(|&r| acc.rows[r][0] == role && acc.rows[r][2] == dt)
+            .unwrap_or_else(|| panic!("no {role} row at dt {dt}"))
+    };
+    let (reference, rung) = (row("reference", "0.05"), row("ladder", "0.05"));
+    assert_eq!(acc.float(rung, "wall_s"), acc.float(reference, "wall_s"));
+    assert_eq!(acc.float(rung, "position_rms"), 0.0);
+    let ens = Csv::read(&out.join("ensemble.csv"));
+    assert_eq!(ens.rows[0][1], "0.05");
+    assert_eq!(ens.float(0, "radial_order_bias"), 0.0);
+    assert_eq!(ens.int(0, "within_band"), 1);
+}
+
 /// `DIR/STEM.png` is a PNG and `DIR/STEM.svg` parses and names every one of `names`.
 fn assert_chart(dir: &Path, stem: &str, names: &[&str]) {
     let png = std::fs::read(dir.join(format!("{stem}.png"))).unwrap();
