@@ -50,9 +50,65 @@ pub struct Progress {
     bar: Option<ProgressBar>,
     stop: StopSpec,
     n0: usize,
-    start: Instant,
     last: Instant,
     every: Duration,
+    /// Where the run was [`RATE_WINDOW`] to twice that ago (at first, its
+    /// start): the rates and the time left are measured from here.
+    older: Mark,
+    /// The newest mark, which becomes `older` once it is a window old.
+    newer: Mark,
+}
+
+/// A point of the run: when, t/T, cells and steps.
+#[derive(Clone, Copy, Debug)]
+struct Mark {
+    at: Instant,
+    t_over_t: f64,
+    n: usize,
+    steps: u64,
+}
+
+/// The span over which the shown rates are measured (between one and two
+/// of these), so that they follow a run whose steps get dearer as it grows.
+pub const RATE_WINDOW: Duration = Duration::from_secs(10);
+
+/// Seconds left until `stop`, from the run's progress over the last `secs`
+/// seconds: from `from = (t/T, cells)` to `now = (t/T, cells)`.
+///
+/// The model: every cell costs the same per unit time, so the cost of a
+/// stretch of the run is proportional to the cells times the time it
+/// spans, and the colony keeps growing at its recent rate. Then a
+/// cell-count stop is `secs × (c − n)/(n − n₀)` away (each new cell costs
+/// as much as the recent ones did), and a time stop
+/// `secs × n (e^{γ(τ − t)} − 1)/(n − n₀)` with `γ` the recent growth rate
+/// per `T` (`secs × (τ − t)/(t − t₀)` for a colony that does not grow).
+/// The nearer of the two; `None` when neither can be told yet.
+pub fn time_left(stop: &StopSpec, secs: f64, from: (f64, usize), now: (f64, usize)) -> Option<f64> {
+    let ((t0, n0), (t, n)) = (from, now);
+    let span = t - t0;
+    let grown = n.saturating_sub(n0) as f64;
+    let by_cells = stop.cells.and_then(|c| {
+        if n >= c {
+            Some(0.0)
+        } else {
+            (grown > 0.0).then(|| secs * (c - n) as f64 / grown)
+        }
+    });
+    let by_time = stop.time.and_then(|tau| {
+        if t >= tau {
+            Some(0.0)
+        } else if grown > 0.0 && span > 0.0 {
+            let gamma = (n as f64 / n0.max(1) as f64).ln() / span;
+            Some(secs * n as f64 * ((gamma * (tau - t)).exp() - 1.0) / grown)
+        } else {
+            (span > 0.0).then(|| secs * (tau - t) / span)
+        }
+    });
+    match (by_cells, by_time) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    }
+    .filter(|s| s.is_finite())
 }
 
 impl Progress {
@@ -66,14 +122,22 @@ impl Progress {
             );
             bar
         });
+        let start = Instant::now();
+        let mark = Mark {
+            at: start,
+            t_over_t: 0.0,
+            n: n0,
+            steps: 0,
+        };
         Self {
             mode,
             bar,
             stop,
             n0: n0.max(1),
-            start: Instant::now(),
-            last: Instant::now(),
+            last: start,
             every: line_interval(),
+            older: mark,
+            newer: mark,
         }
     }
 
@@ -91,25 +155,44 @@ impl Progress {
         by_time.max(by_cells).clamp(0.0, 1.0)
     }
 
-    /// The status text: t/T, N against the target, steps/s, T per wall minute, time left.
+    /// The status text: t/T, N against the target, steps/s and T per wall
+    /// minute over the last [`RATE_WINDOW`] or so, and the time left
+    /// ([`time_left`]).
     pub fn message(&self, t_over_t: f64, n: usize, steps: u64) -> String {
-        let secs = self.start.elapsed().as_secs_f64().max(1e-9);
-        let f = self.fraction(t_over_t, n);
-        let left = if f > 0.0 {
-            format!("{:.0} s left", secs * (1.0 - f) / f)
-        } else {
-            "time left unknown".into()
+        let base = self.older;
+        let secs = base.at.elapsed().as_secs_f64().max(1e-9);
+        let left = match time_left(&self.stop, secs, (base.t_over_t, base.n), (t_over_t, n)) {
+            Some(s) => format!("{s:.0} s left"),
+            None => "time left unknown".into(),
         };
         let target = self.stop.cells.map_or(String::new(), |c| format!("/{c}"));
         format!(
             "t/T = {t_over_t:.3}, N = {n}{target}, {:.3e} steps/s, {:.3} T per wall minute, {left}",
-            steps as f64 / secs,
-            t_over_t / (secs / 60.0)
+            steps.saturating_sub(base.steps) as f64 / secs,
+            (t_over_t - base.t_over_t) / (secs / 60.0)
         )
+    }
+
+    /// Move the rate window on: the newest mark becomes the base once it is
+    /// [`RATE_WINDOW`] old, and the run's state becomes the newest.
+    fn observe(&mut self, t_over_t: f64, n: usize, steps: u64) {
+        let now = Instant::now();
+        if now.duration_since(self.newer.at) >= RATE_WINDOW {
+            self.older = self.newer;
+            self.newer = Mark {
+                at: now,
+                t_over_t,
+                n,
+                steps,
+            };
+        }
     }
 
     /// Show the state after a step (throttled).
     pub fn update(&mut self, t_over_t: f64, n: usize, steps: u64) {
+        if self.mode != ProgressMode::Quiet {
+            self.observe(t_over_t, n, steps);
+        }
         match self.mode {
             ProgressMode::Quiet => {}
             ProgressMode::Bar => {
@@ -164,5 +247,37 @@ mod tests {
         );
         assert!((p.fraction(0.5, 10_000) - 0.25).abs() < 1e-12);
         assert!(p.message(0.5, 60, 100).contains("t/T = 0.500, N = 60"));
+    }
+
+    #[test]
+    fn time_left_follows_a_colony_whose_steps_get_dearer() {
+        let cells = |c| StopSpec {
+            cells: Some(c),
+            time: None,
+        };
+        let time = |t| StopSpec {
+            cells: None,
+            time: Some(t),
+        };
+        // 1,000 → 2,000 cells in one T took 60 s; every cell costs the same,
+        // so 2,000 → 4,000 takes 120 s and 4,000 → 8,000 240 s.
+        let left = |stop: &StopSpec| time_left(stop, 60.0, (3.0, 1000), (4.0, 2000)).unwrap();
+        assert!((left(&cells(8000)) - 360.0).abs() < 1e-9);
+        assert!((left(&time(6.0)) - 360.0).abs() < 1e-9);
+        // Both: the nearer stop.
+        let both = StopSpec {
+            cells: Some(4000),
+            time: Some(6.0),
+        };
+        assert!((left(&both) - 120.0).abs() < 1e-9);
+        // A colony that does not grow (passive rods): linear in time.
+        let flat = time_left(&time(3.0), 10.0, (1.0, 500), (1.5, 500)).unwrap();
+        assert!((flat - 30.0).abs() < 1e-9);
+        // Done, and not yet known.
+        assert_eq!(
+            time_left(&cells(2000), 60.0, (3.0, 1000), (4.0, 2000)),
+            Some(0.0)
+        );
+        assert_eq!(time_left(&cells(8000), 1.0, (0.0, 50), (0.0, 50)), None);
     }
 }
