@@ -103,6 +103,10 @@ pub struct AccuracyOptions {
     pub out: PathBuf,
     /// Replace an earlier comparison in `out`.
     pub force: bool,
+    /// Go on with an earlier comparison in `out`: read back each run whose
+    /// folder holds a completed run with the same resolved settings
+    /// ([`reusable_run`]), and run the rest.
+    pub resume: bool,
     /// `t/T` at which every run stops and is compared.
     pub until_time: f64,
     /// The seed of the comparison; the band adds `seed + 1, …`.
@@ -133,7 +137,8 @@ pub struct RunResult {
     pub seed: u64,
     /// `None` when it completed; the failure otherwise.
     pub failure: Option<String>,
-    /// Wall seconds of the stepping loop.
+    /// Wall seconds of the stepping loop (the sum over the frames of
+    /// `timing.csv`).
     pub wall: Duration,
     /// Steps taken.
     pub steps: u64,
@@ -145,6 +150,8 @@ pub struct RunResult {
     pub cells: HashMap<u64, (f64, f64, f64)>,
     /// Last row of `observables.csv`: the compared observables.
     pub observables: BTreeMap<String, f64>,
+    /// Read back from an earlier comparison (`resume`) instead of run.
+    pub reused: bool,
 }
 
 /// Observables the comparison reports (columns of `observables.csv` whose
@@ -249,19 +256,44 @@ fn run_one(
     .apply(&mut scenario)?;
     scenario.resolve()?;
     let seed = scenario.settings.seed;
+    if opts.resume
+        && let Some((wall, steps)) = reusable_run(dir, &scenario.resolved_ron(), opts.until_time)
+    {
+        let (evaluations, rejected) = timing_sums(&dir.join("timing.csv"));
+        let cells = match last_snapshot(dir) {
+            Some(p) => read_cells(&p)?,
+            None => HashMap::new(),
+        };
+        return Ok(RunResult {
+            rung: rung.clone(),
+            seed,
+            failure: None,
+            wall,
+            steps,
+            evaluations,
+            rejected,
+            cells,
+            observables: last_observables(&dir.join("observables.csv")),
+            reused: true,
+        });
+    }
     let run_opts = RunOptions {
         out: dir.to_path_buf(),
-        force: opts.force,
+        force: opts.force || opts.resume,
         threads: opts.threads,
         progress: ProgressMode::Quiet,
         interrupt: opts.interrupt.clone(),
     };
-    let (failure, wall, steps) = match run(&mut scenario, &run_opts) {
+    let failure = match run(&mut scenario, &run_opts) {
         Ok(s) if s.interrupted => return Err(RunError::Input("interrupted".into())),
-        Ok(s) => (None, s.wall, s.steps),
-        Err(RunError::Simulation(m)) => (Some(m), Duration::ZERO, 0),
+        Ok(_) => None,
+        Err(RunError::Simulation(m)) => Some(m),
         Err(e) => return Err(e),
     };
+    // Wall time and steps from the frames the run wrote (up to the failure,
+    // for one that failed), the same numbers a resumed comparison reads back.
+    let (wall, steps, _) = timing_progress(dir).unwrap_or((0.0, 0, 0.0));
+    let wall = Duration::from_secs_f64(wall.max(0.0));
     let (evaluations, rejected) = timing_sums(&dir.join("timing.csv"));
     let cells = match (&failure, last_snapshot(dir)) {
         (None, Some(p)) => read_cells(&p)?,
@@ -282,7 +314,55 @@ fn run_one(
         rejected,
         cells,
         observables,
+        reused: false,
     })
+}
+
+/// How far the run in `dir` got, from its `timing.csv`: wall seconds of the
+/// stepping loop (the sum over frames), steps and the last frame's `t/T`.
+fn timing_progress(dir: &Path) -> Option<(f64, u64, f64)> {
+    let mut r = csv::Reader::from_path(dir.join("timing.csv")).ok()?;
+    let h = r.headers().ok()?.clone();
+    let col = |c: &str| h.iter().position(|x| x == c);
+    let (ct, cw, cs) = (col("t_over_T")?, col("wall_s")?, col("step")?);
+    let (mut wall, mut last) = (0.0, None);
+    for rec in r.records() {
+        let rec = rec.ok()?;
+        wall += rec[cw].parse::<f64>().ok()?;
+        last = Some((rec[ct].parse::<f64>().ok()?, rec[cs].parse::<u64>().ok()?));
+    }
+    let (t, steps) = last?;
+    Some((wall, steps, t))
+}
+
+/// Whether `dir` holds a completed run of the scenario whose resolved
+/// settings are `resolved` (its `run.ron` without the comment lines, which
+/// name the build) that reached `until_time`: its wall seconds (the sum of
+/// `timing.csv`'s frames) and steps, or `None` when it must be run again (no
+/// run, other settings, or a run that failed or was interrupted before
+/// `until_time`).
+pub fn reusable_run(dir: &Path, resolved: &str, until_time: f64) -> Option<(Duration, u64)> {
+    let strip = |s: &str| -> String {
+        s.lines()
+            .filter(|l| !l.trim_start().starts_with("//"))
+            .map(str::trim_end)
+            .collect::<Vec<_>>()
+            .join("\n")
+            .trim()
+            .to_string()
+    };
+    let earlier = std::fs::read_to_string(dir.join("run.ron")).ok()?;
+    if strip(&earlier) != strip(resolved) {
+        return None;
+    }
+    let (wall, steps, t) = timing_progress(dir)?;
+    // The last frame of a completed run is the stop itself; one that failed
+    // or was interrupted ends earlier. Frames are written with full
+    // precision, so a relative slack of 1e-9 only absorbs rounding.
+    let done = t >= until_time * (1.0 - 1e-9)
+        && last_snapshot(dir).is_some()
+        && !last_observables(&dir.join("observables.csv")).is_empty();
+    (done && wall.is_finite() && wall >= 0.0).then(|| (Duration::from_secs_f64(wall), steps))
 }
 
 /// RMS position and orientation differences of the cells both runs have,
@@ -351,7 +431,7 @@ pub fn compare(
             opts.band_seeds, opts.ladder_seeds
         )));
     }
-    crate::run::prepare_output_dir(&opts.out, opts.force)?;
+    crate::run::prepare_output_dir(&opts.out, opts.force || opts.resume)?;
     let base = Scenario::load(path, registry)?;
     let dt0 = base.settings.stepper.dt();
     let seed0 = opts.seed.unwrap_or(base.settings.seed);
@@ -372,11 +452,16 @@ pub fn compare(
         let dir = runs.join(format!("{tag}{}_seed{seed}", rung.label()));
         let r = run_one(path, registry, rung, Some(seed), &dir, opts)?;
         say(&format!(
-            "{tag}{} seed {seed}: {} in {:.1} s, {} steps",
+            "{tag}{} seed {seed}: {} in {:.1} s, {} steps{}",
             rung.label(),
             r.failure.as_deref().map_or("done", |_| "FAILED"),
             r.wall.as_secs_f64(),
-            r.steps
+            r.steps,
+            if r.reused {
+                " (read back from the earlier run)"
+            } else {
+                ""
+            }
         ));
         Ok(r)
     };

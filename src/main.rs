@@ -126,6 +126,14 @@ enum Command {
         /// Replace an earlier comparison in --out.
         #[arg(long)]
         force: bool,
+        /// Go on with an earlier comparison in --out (one that was
+        /// interrupted, or is extended with more seeds or rungs): a run whose
+        /// folder under OUT/runs/ holds a completed run with the same
+        /// resolved settings is read back (its wall time included) instead
+        /// of repeated; every other run is run, replacing what its folder
+        /// holds.
+        #[arg(long, conflicts_with = "force")]
+        resume: bool,
         /// t/T at which every run stops and is compared.
         #[arg(long, default_value_t = 1.0, value_name = "T")]
         until_time: f64,
@@ -462,6 +470,7 @@ fn main() -> ExitCode {
             scenario,
             out,
             force,
+            resume,
             until_time,
             seed,
             band_seeds,
@@ -479,6 +488,7 @@ fn main() -> ExitCode {
             scenario,
             out,
             force: *force,
+            resume: *resume,
             until_time: *until_time,
             seed: *seed,
             band_seeds: *band_seeds,
@@ -661,6 +671,7 @@ struct AccuracyArgs<'a> {
     scenario: &'a PathBuf,
     out: &'a Option<PathBuf>,
     force: bool,
+    resume: bool,
     until_time: f64,
     seed: Option<u64>,
     band_seeds: usize,
@@ -721,6 +732,7 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
     let opts = AccuracyOptions {
         out: out.clone(),
         force: a.force,
+        resume: a.resume,
         until_time: a.until_time,
         seed: a.seed,
         band_seeds: a.band_seeds,

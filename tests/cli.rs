@@ -1399,6 +1399,103 @@ fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
 }
 
 #[test]
+fn accuracy_resume_reads_back_completed_runs_and_runs_the_rest() {
+    // A comparison extended with another seed: the completed runs are read
+    // back (wall times included), a run cut short is run again, and only
+    // the new seed's runs are new.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("resume");
+    let args = |seeds: &'static str| {
+        vec![
+            "--until-time",
+            "0.3",
+            "--seed",
+            "3",
+            "--reference",
+            "euler",
+            "--reference-dt",
+            "0.05",
+            "--band-seeds",
+            seeds,
+            "--ladder-seeds",
+            seeds,
+            "--methods",
+            "euler",
+            "--euler-dt",
+            "0.1",
+        ]
+    };
+    let first = accuracy_smoke(&out, &args("2"));
+    assert_success(&first, "the first comparison");
+    let wall = |csv: &Csv, role: &str, seed: &str| {
+        let r = (0..csv.rows.len())
+            .find(|&r| csv.rows[r][0] == role && csv.rows[r][4] == seed)
+            .unwrap_or_else(|| panic!("no {role} row at seed {seed}"));
+        csv.float(r, "wall_s")
+    };
+    let before = Csv::read(&out.join("accuracy.csv"));
+    // Cut the ladder's run at seed 4 short, as Ctrl-C or a crash would:
+    // drop its last frame from timing.csv.
+    let cut = out.join("runs/euler_dt0.1_seed4/timing.csv");
+    let text = std::fs::read_to_string(&cut).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines.pop();
+    std::fs::write(&cut, lines.join("\n") + "\n").unwrap();
+    // And give the check run other settings than the comparison asks for.
+    let ron = out.join("runs/check_euler_dt0.1_seed3/run.ron");
+    let text = std::fs::read_to_string(&ron).unwrap();
+    assert!(text.contains("parallel_window: 1.0"), "{text}");
+    std::fs::write(
+        &ron,
+        text.replace("parallel_window: 1.0", "parallel_window: 0.5"),
+    )
+    .unwrap();
+
+    let again = accuracy_smoke(&out, &[&args("3")[..], &["--resume"]].concat());
+    assert_success(&again, "the resumed comparison");
+    let err = stderr(&again);
+    for done in [
+        "reference_euler_dt0.05 seed 3",
+        "band_euler_dt0.05 seed 4",
+        " euler_dt0.1 seed 3",
+    ] {
+        let line = err
+            .lines()
+            .find(|l| l.contains(&format!("{done}:")))
+            .unwrap_or_else(|| panic!("no line for {done}: {err}"));
+        assert!(line.ends_with("(read back from the earlier run)"), "{line}");
+    }
+    for new in [
+        "check_euler_dt0.1 seed 3",
+        " euler_dt0.1 seed 4",
+        "band_euler_dt0.05 seed 5",
+        " euler_dt0.1 seed 5",
+    ] {
+        let line = err
+            .lines()
+            .find(|l| l.contains(&format!("{new}:")))
+            .unwrap_or_else(|| panic!("no line for {new}: {err}"));
+        assert!(!line.contains("read back"), "{line}");
+    }
+    let after = Csv::read(&out.join("accuracy.csv"));
+    assert_eq!(
+        wall(&after, "reference", "3"),
+        wall(&before, "reference", "3")
+    );
+    assert_eq!(
+        after.float(0, "radial_order"),
+        before.float(0, "radial_order")
+    );
+    let ens = Csv::read(&out.join("ensemble.csv"));
+    assert_eq!(ens.int(0, "seeds"), 3);
+    assert_eq!(ens.int(0, "stable_seeds"), 3);
+
+    // --resume and --force contradict each other.
+    let both = accuracy_smoke(&out, &[&args("3")[..], &["--resume", "--force"]].concat());
+    assert_eq!(both.status.code(), Some(2), "{}", stderr(&both));
+}
+
+#[test]
 fn accuracy_reuses_the_reference_runs_for_a_rung_that_is_the_reference() {
     // Euler at the reference's own step is the reference, bit for bit: its
     // runs are not repeated but taken from the reference and the band.
