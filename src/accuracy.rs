@@ -88,7 +88,7 @@ pub fn default_ladder(dt0: f64) -> Vec<Rung> {
         dt: Some(dt0),
         tolerance: Some(t),
     }));
-    out.extend([3e-2, 1e-2, 3e-3].iter().map(|&t| Rung {
+    out.extend([3e-2, 1e-2, 1e-3, 1e-5].iter().map(|&t| Rung {
         method: "adaptive-rkc".into(),
         dt: Some(dt0),
         tolerance: Some(t),

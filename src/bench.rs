@@ -60,8 +60,11 @@ impl Colony {
             Colony::Saved(cells) => {
                 format!("saved_cells(cells: {})", crate::scenario::to_ron(cells))
             }
+            // The run wrote these cells, so its overlaps are the colony's own
+            // (up to 0.17 d in the droplet at 25,000 cells): no limit below
+            // the step guard's.
             Colony::Snapshot(path) => format!(
-                "cells_from_file(path: {}, keep_ids: false)",
+                "cells_from_file(path: {}, keep_ids: false, max_overlap: 2.0)",
                 crate::scenario::to_ron(&path.display().to_string())
             ),
         }

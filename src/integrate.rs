@@ -1305,13 +1305,13 @@ mod tests {
 
     #[test]
     fn adaptive_rkc_meets_the_two_rod_separation_law_at_its_defaults() {
-        // The law of mechanics.rs's two_side_by_side_rods_separate_by_the_exact_law:
-        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2, with both spectral-radius
-        // estimates. The tolerance is absolute, in d per step: at the
-        // default (1e-2, sized for colonies) the overlap is right to within
-        // about the tolerance (4e-3 d), but once it has relaxed to a few
-        // 1e-3 d that is a large relative error (×9 at t = 2); at 1e-5 d per
-        // step the law is met to 5 % relative.
+        // The law of mechanics.rs's every_stepper_at_its_defaults_meets_the_exact_two_rod_law:
+        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2, here with both spectral-radius
+        // estimates. The tolerance is absolute, in d per step: at the default
+        // (1e-5) the law is met to 5 % relative; at the colonies' fast
+        // setting (1e-2) the overlap is right to within about the tolerance
+        // (7e-3 d), but once it has relaxed to a few 1e-4 d that is a large
+        // relative error (×7 at t = 2).
         let physics = Physics::default();
         let law = ContactLaw::new(physics.width, physics.stiffness);
         let (l, h0) = (5.0, 0.1);
@@ -1320,7 +1320,8 @@ mod tests {
                 Some(crate::scenario::StepperSpec::AdaptiveRkc { tolerance, .. }) => tolerance,
                 other => panic!("{other:?}"),
             };
-        for (tol, relative) in [(default_tolerance, f64::INFINITY), (1e-5, 0.05)] {
+        assert_eq!(default_tolerance, 1e-5);
+        for (tol, relative) in [(default_tolerance, 0.05), (1e-2, f64::INFINITY)] {
             for estimate in [
                 SpectralEstimate::PowerIteration,
                 SpectralEstimate::Gershgorin,

@@ -59,7 +59,8 @@ struct Cli {
     #[arg(long, value_name = "X")]
     dt: Option<f64>,
     /// Local error tolerance of an adaptive stepper, in d per step (default
-    /// 1e-6 for adaptive-heun, 1e-2 for adaptive-rkc).
+    /// 1e-6 for adaptive-heun, 1e-5 for adaptive-rkc; 1e-2 is adaptive-rkc's fast
+    /// setting for colonies).
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
     /// Print nothing but errors.
@@ -173,7 +174,7 @@ enum Command {
         /// Tolerances of adaptive-heun in d per step [default: 1e-3, 1e-4, 1e-5].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         adaptive_tolerance: Vec<f64>,
-        /// Tolerances of adaptive-rkc in d per step [default: 3e-2, 1e-2, 3e-3].
+        /// Tolerances of adaptive-rkc in d per step [default: 3e-2, 1e-2, 1e-3, 1e-5 (the default)].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         rkc_tolerance: Vec<f64>,
         /// Force-kernel threads of each run [default: all cores].

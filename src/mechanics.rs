@@ -426,7 +426,7 @@ impl ContactForces {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::integrate::{Dynamics, ForwardEuler, Stepper};
+    use crate::integrate::Dynamics;
     use crate::neighbours::CellState;
     use crate::params::Physics;
     use bevy_ecs::entity::Entity;
@@ -437,29 +437,21 @@ mod tests {
     }
 
     #[test]
-    fn two_side_by_side_rods_separate_by_the_exact_law() {
+    fn every_stepper_at_its_defaults_meets_the_exact_two_rod_law() {
         // Two identical rods of length l, parallel, overlapping by h0:
-        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2. Every stepper at its
-        // default-sized step meets it.
+        // h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2 (MODEL.md). Every method at
+        // its defaults, at the paper's step where it takes one, follows it
+        // to 5 % relative over 2 time units, while the overlap falls 200×
+        // (Euler at the paper's step, the reference method, is off by 3.5 %;
+        // adaptive-rkc's default tolerance, 1e-5 d per step, by 4.4 %).
         let physics = Physics::default();
         let law = ContactLaw::new(physics.width, physics.stiffness);
         let (l, h0) = (5.0, 0.1);
-        let dt = 1e-4;
-        let steppers: [(Box<dyn Stepper>, f64); 4] = [
-            // RKC at ten times the step (stages chosen for stability): O(dt²).
-            (Box::new(crate::integrate::Rkc::new(10.0 * dt)), 1e-4),
-            // Forward Euler's global error is O(dt): 1e-3 relative at dt = 1e-4.
-            (Box::new(ForwardEuler { dt }), 1e-3),
-            // Heun's is O(dt²).
-            (Box::new(crate::integrate::Heun::new(dt)), 1e-6),
-            // The adaptive method at its default tolerance (1e-6 d per step),
-            // starting from the paper's step; it chooses its own steps.
-            (
-                Box::new(crate::integrate::AdaptiveHeun::new(1e-6, 0.005, 1e-9, 0.1)),
-                1e-3,
-            ),
-        ];
-        for (mut stepper, tolerance) in steppers {
+        let guard = crate::scenario::GuardSpec::default();
+        for (name, _) in crate::scenario::StepperSpec::NAMES {
+            let spec = crate::scenario::StepperSpec::from_name(name, 0.005, None).unwrap();
+            let mut stepper = spec.build(guard.max_displacement);
+            let tolerance = 0.05;
             let mut state = CellState::default();
             state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, l, 0.0, 0);
             state.push(
@@ -472,28 +464,30 @@ mod tests {
             );
             let mut grid = NeighbourGrid::default();
             let mut forces = ContactForces::default();
-            let mut t = 0.0;
+            let (mut t, mut steps) = (0.0, 0);
             let mut worst: f64 = 0.0;
             while t < 2.0 - 1e-9 {
                 grid.rebuild(&state, 1.0).unwrap();
                 forces.compute(&grid, &law, None);
                 let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
                 t += stepper.step(&mut state, &mut dynamics, 2.0 - t).unwrap().dt;
+                steps += 1;
                 let h = 1.0 - (state.pos[1].y - state.pos[0].y);
                 let exact =
                     (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);
                 worst = worst.max((h - exact).abs() / exact);
                 // Side by side: no torque, no sliding along the axis.
-                assert_eq!(state.theta, vec![0.0, 0.0]);
-                assert_eq!(state.pos[0].x, 0.0);
-                assert_eq!(state.pos[1].x, 0.0);
+                assert_eq!(state.theta, vec![0.0, 0.0], "{name}");
+                assert_eq!(state.pos[0].x, 0.0, "{name}");
+                assert_eq!(state.pos[1].x, 0.0, "{name}");
             }
+            assert!((t - 2.0).abs() < 1e-12, "{name}: ended at {t}");
             let h_end = 1.0 - (state.pos[1].y - state.pos[0].y);
             assert!(h_end < 0.5 * h0, "rods barely separated: h = {h_end}");
+            eprintln!("{name} ({spec:?}): relative error {worst:.4} in {steps} steps");
             assert!(
                 worst < tolerance,
-                "{}: relative error {worst}",
-                stepper.name()
+                "{name} ({spec:?}): relative error {worst} in {steps} steps"
             );
         }
     }

@@ -6,7 +6,7 @@ use crate::engine::{
     write_frame,
 };
 use crate::growth::{RunSeed, SimClock, SimFailure};
-use crate::integrate::{ActiveStepper, ForwardEuler};
+use crate::integrate::ActiveStepper;
 use crate::mechanics::ContactLaw;
 use crate::output::{
     FrameRecord, RunOutput, begin_frame_record, write_frame_files, write_timing_row,
@@ -207,32 +207,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
     let populations = s.population_table();
     let mut app = App::empty();
     app.add_plugins(SimulationPlugin { threads });
-    let stepper: Box<dyn crate::integrate::Stepper> = match s.stepper {
-        StepperSpec::Euler { dt } => Box::new(ForwardEuler { dt }),
-        StepperSpec::Heun { dt } => Box::new(crate::integrate::Heun::new(dt)),
-        StepperSpec::Rkc { dt } => Box::new(crate::integrate::Rkc::new(dt)),
-        StepperSpec::AdaptiveHeun {
-            tolerance,
-            dt,
-            dt_min,
-        } => Box::new(crate::integrate::AdaptiveHeun::new(
-            tolerance,
-            dt,
-            dt_min,
-            s.guard.max_displacement,
-        )),
-        StepperSpec::AdaptiveRkc {
-            tolerance,
-            dt,
-            dt_min,
-            spectral_radius,
-            error_norm,
-        } => Box::new(
-            crate::integrate::AdaptiveRkc::new(tolerance, dt, dt_min, s.guard.max_displacement)
-                .with_estimate(spectral_radius)
-                .with_norm(error_norm),
-        ),
-    };
+    let stepper = s.stepper.build(s.guard.max_displacement);
     let snapshot_every = s
         .output
         .snapshot_interval

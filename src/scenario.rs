@@ -105,9 +105,11 @@ pub enum StepperSpec {
     /// mechanics (`spectral_radius`). Steps end exactly on output frames
     /// and just past the next division.
     AdaptiveRkc {
-        /// Largest local error per step, in `d` (default 1e-2: on the
-        /// droplet at 1,800 cells about as accurate as fixed-step RKC at
-        /// dt = 0.8, BENCHMARKS.md).
+        /// Largest local error per step, in `d` (default 1e-5: the exact
+        /// two-rod law to 4.4 %, about as close as Euler at the paper's step,
+        /// 3.5 %. Colonies tolerate far more: at 1e-2 the droplet's
+        /// observables to 2,000 cells stay inside the seed-to-seed band at
+        /// 3.8× less cost than 1e-5, BENCHMARKS.md).
         #[serde(default = "default_rkc_tolerance")]
         tolerance: f64,
         /// First step size (default 0.005).
@@ -136,7 +138,7 @@ fn default_tolerance() -> f64 {
 }
 
 fn default_rkc_tolerance() -> f64 {
-    1e-2
+    1e-5
 }
 
 fn default_dt() -> f64 {
@@ -186,6 +188,33 @@ impl StepperSpec {
                 error_norm: Default::default(),
             }),
             _ => None,
+        }
+    }
+
+    /// The stepper this spec describes; `max_move` is the step guard's move
+    /// limit, which the adaptive methods treat as an error and retry smaller.
+    pub fn build(&self, max_move: f64) -> Box<dyn crate::integrate::Stepper> {
+        use crate::integrate::{AdaptiveHeun, AdaptiveRkc, ForwardEuler, Heun, Rkc};
+        match *self {
+            StepperSpec::Euler { dt } => Box::new(ForwardEuler { dt }),
+            StepperSpec::Heun { dt } => Box::new(Heun::new(dt)),
+            StepperSpec::Rkc { dt } => Box::new(Rkc::new(dt)),
+            StepperSpec::AdaptiveHeun {
+                tolerance,
+                dt,
+                dt_min,
+            } => Box::new(AdaptiveHeun::new(tolerance, dt, dt_min, max_move)),
+            StepperSpec::AdaptiveRkc {
+                tolerance,
+                dt,
+                dt_min,
+                spectral_radius,
+                error_norm,
+            } => Box::new(
+                AdaptiveRkc::new(tolerance, dt, dt_min, max_move)
+                    .with_estimate(spectral_radius)
+                    .with_norm(error_norm),
+            ),
         }
     }
 
@@ -856,7 +885,7 @@ mod tests {
         assert_eq!(
             s.stepper,
             StepperSpec::AdaptiveRkc {
-                tolerance: 1e-2,
+                tolerance: 1e-5,
                 dt: 0.005,
                 dt_min: 1e-9,
                 spectral_radius: crate::integrate::SpectralEstimate::PowerIteration,
@@ -864,7 +893,7 @@ mod tests {
             }
         );
         assert_eq!(s.stepper.name(), "adaptive-rkc");
-        assert_eq!(s.stepper.tolerance(), Some(1e-2));
+        assert_eq!(s.stepper.tolerance(), Some(1e-5));
         assert_eq!(
             StepperSpec::from_name("adaptive-rkc", 0.005, None),
             Some(s.stepper)
