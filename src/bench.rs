@@ -170,7 +170,7 @@ pub fn tiled(path: &std::path::Path, copies: usize) -> Result<Colony, RunError> 
 /// One benchmark measurement.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BenchRow {
-    /// The stepper, `name:dt`.
+    /// The stepper, `name:dt` (`name:dt:tolerance` for an adaptive one).
     pub stepper: String,
     /// Force evaluations per step.
     pub evaluations_per_step: f64,
@@ -364,7 +364,10 @@ pub fn time_steps(
     let mut contacts = 0usize;
     crate::mechanics::for_each_contact(grid, &law, |_, _, _| contacts += 2);
     Ok(BenchRow {
-        stepper: format!("{}:{}", stepper.name(), stepper.dt()),
+        stepper: match stepper.tolerance() {
+            Some(tol) => format!("{}:{}:{tol:e}", stepper.name(), stepper.dt()),
+            None => format!("{}:{}", stepper.name(), stepper.dt()),
+        },
         evaluations_per_step: t.evaluations as f64 / t.steps.max(1) as f64,
         cells: n_cells,
         threads,

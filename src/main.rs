@@ -88,7 +88,8 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
         /// Steppers to time, comma-separated `name:dt` (names: euler, heun,
-        /// rkc, adaptive-heun, adaptive-rkc; an adaptive method's dt is its first step).
+        /// rkc, adaptive-heun, adaptive-rkc; an adaptive method's dt is its
+        /// first step, and `name:dt:tolerance` sets its tolerance).
         #[arg(long, value_delimiter = ',', default_value = "euler:0.005")]
         steppers: Vec<String>,
         /// Take the colonies from a finished run's snapshots instead of
@@ -618,20 +619,28 @@ fn bench(
 ) -> Result<ExitCode, RunError> {
     let mut specs = Vec::new();
     for s in steppers {
-        let spec = s
-            .split_once(':')
-            .and_then(|(name, dt)| {
-                let dt: f64 = dt
-                    .parse()
-                    .ok()
-                    .filter(|v: &f64| v.is_finite() && *v > 0.0)?;
-                colony::scenario::StepperSpec::from_name(name, dt, None)
-            })
-            .ok_or_else(|| {
-                RunError::Input(format!(
-                    "bench: --steppers {s:?}: write name:dt, e.g. euler:0.005 or rkc:0.2"
-                ))
-            })?;
+        // name:dt, or name:dt:tolerance for an adaptive method.
+        let parts: Vec<&str> = s.split(':').collect();
+        let number = |v: &str| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|v: &f64| v.is_finite() && *v > 0.0)
+        };
+        let spec = match parts[..] {
+            [name, dt] => number(dt)
+                .and_then(|dt| colony::scenario::StepperSpec::from_name(name, dt, None)),
+            [name, dt, tol] if name.starts_with("adaptive-") => number(dt)
+                .zip(number(tol))
+                .and_then(|(dt, tol)| {
+                    colony::scenario::StepperSpec::from_name(name, dt, Some(tol))
+                }),
+            _ => None,
+        }
+        .ok_or_else(|| {
+            RunError::Input(format!(
+                "bench: --steppers {s:?}: write name:dt (name:dt:tolerance for an adaptive method), e.g. euler:0.005, rkc:0.2 or adaptive-rkc:0.005:1e-2"
+            ))
+        })?;
         specs.push(spec);
     }
     let mut sizes = cells.to_vec();

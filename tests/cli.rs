@@ -1628,7 +1628,7 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
         "--min-seconds",
         "0",
         "--steppers",
-        "euler:0.005,rkc:0.2",
+        "euler:0.005,rkc:0.2,adaptive-rkc:0.005:1e-2",
     ]);
     assert_success(&o, "colony bench");
     let text = String::from_utf8(o.stdout).unwrap();
@@ -1636,7 +1636,7 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    assert_eq!(rows.len(), 4, "{text}");
+    assert_eq!(rows.len(), 6, "{text}");
     for r in &rows {
         assert_eq!(r.len(), header.len());
         assert!(r[col("cell_steps_per_s")].parse::<f64>().unwrap() > 0.0);
@@ -1645,11 +1645,19 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
         match r[col("stepper")] {
             "euler:0.005" => assert_eq!(evals, 1.0),
             "rkc:0.2" => assert!(evals >= 2.0, "{evals}"),
+            "adaptive-rkc:0.005:1e-2" => assert!(evals >= 2.0, "{evals}"),
             other => panic!("unexpected stepper {other}"),
         }
     }
-    let o = colony(["bench", "--cells", "60", "--steppers", "euler"]);
-    assert_input_error(&o, &["--steppers", "name:dt"]);
+    for bad in [
+        "euler",
+        "euler:0.005:1e-2",
+        "adaptive-rkc:0.005:-1",
+        "adaptive-rkc:0.005:1e-2:3",
+    ] {
+        let o = colony(["bench", "--cells", "60", "--steppers", bad]);
+        assert_input_error(&o, &["--steppers", "name:dt"]);
+    }
 }
 
 #[test]
