@@ -205,6 +205,10 @@ pub struct BenchRow {
     /// Wall seconds per force evaluation of the full step, over `kernel_s`
     /// (1 would mean everything but the contact loop is free).
     pub full_over_kernel: f64,
+    /// Mean simulated time per step (time units): with `cell_steps_per_s`,
+    /// what compares steppers whose steps differ (cell-time per wall
+    /// second is their product).
+    pub mean_dt: f64,
 }
 
 fn scenario_text(division_time: f64, stepper: &str, extra: &str) -> String {
@@ -303,6 +307,7 @@ pub fn time_steps(
     let rebuilds_before = world
         .resource::<crate::neighbour_list::NeighbourList>()
         .rebuilds;
+    let t_start = world.resource::<SimClock>().t;
     let start = Instant::now();
     let mut steps = 0;
     let mut cell_steps = 0u64;
@@ -312,6 +317,7 @@ pub fn time_steps(
         steps += 1;
     }
     let wall = start.elapsed().as_secs_f64();
+    let mean_dt = (world.resource::<SimClock>().t - t_start) / steps.max(1) as f64;
     if let Some(e) = world.resource::<crate::growth::SimFailure>().0.clone() {
         return Err(RunError::Simulation(e));
     }
@@ -389,6 +395,7 @@ pub fn time_steps(
         rebuilds,
         kernel_s,
         full_over_kernel: wall / evaluations / kernel_s,
+        mean_dt,
     })
 }
 
@@ -412,14 +419,14 @@ fn time_kernel(world: &mut World, min_evals: u64, min_seconds: f64) -> f64 {
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -440,7 +447,8 @@ impl BenchRow {
             self.overlap.1,
             self.rebuilds,
             self.kernel_s,
-            self.full_over_kernel
+            self.full_over_kernel,
+            self.mean_dt
         )
     }
 }

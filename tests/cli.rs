@@ -1642,8 +1642,12 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
         assert!(r[col("cell_steps_per_s")].parse::<f64>().unwrap() > 0.0);
         assert!(r[col("cells")].parse::<usize>().unwrap() >= 60);
         let evals: f64 = r[col("evaluations_per_step")].parse().unwrap();
+        let mean_dt: f64 = r[col("mean_dt")].parse().unwrap();
         match r[col("stepper")] {
-            "euler:0.005" => assert_eq!(evals, 1.0),
+            "euler:0.005" => {
+                assert_eq!(evals, 1.0);
+                assert!((mean_dt - 0.005).abs() < 1e-12, "{mean_dt}");
+            }
             "rkc:0.2" => assert!(evals >= 2.0, "{evals}"),
             "adaptive-rkc:0.005:1e-2" => assert!(evals >= 2.0, "{evals}"),
             other => panic!("unexpected stepper {other}"),
