@@ -48,7 +48,8 @@ use std::time::Duration;
 /// One run of the comparison: a method and its step or tolerance.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rung {
-    /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`, `adaptive-rkc`).
+    /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`, `adaptive-rkc`),
+    /// or [`ADAPTIVE_RKC_MAX`].
     pub method: String,
     /// Fixed step, or an adaptive method's first step (time units).
     pub dt: Option<f64>,
@@ -56,7 +57,23 @@ pub struct Rung {
     pub tolerance: Option<f64>,
 }
 
+/// The method name of adaptive-rkc with the max error norm (every cell's
+/// error bounded) in a ladder, its tables and its run folders.
+pub const ADAPTIVE_RKC_MAX: &str = "adaptive-rkc-max";
+
 impl Rung {
+    /// The stepper to run and the error norm to impose, if any.
+    fn stepper(&self) -> (String, Option<crate::integrate::ErrorNorm>) {
+        if self.method == ADAPTIVE_RKC_MAX {
+            (
+                "adaptive-rkc".into(),
+                Some(crate::integrate::ErrorNorm::Max),
+            )
+        } else {
+            (self.method.clone(), None)
+        }
+    }
+
     fn label(&self) -> String {
         let mut s = self.method.clone();
         if let Some(t) = self.tolerance {
@@ -249,9 +266,10 @@ fn run_one(
         seed,
         until_cells: None,
         until_time: Some(opts.until_time),
-        stepper: Some(rung.method.clone()),
+        stepper: Some(rung.stepper().0),
         dt: rung.dt,
         tolerance: rung.tolerance,
+        error_norm: rung.stepper().1,
     }
     .apply(&mut scenario)?;
     scenario.resolve()?;

@@ -63,6 +63,11 @@ struct Cli {
     /// setting for colonies).
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
+    /// How adaptive-rkc reduces the cells' local errors to the one number
+    /// it holds below the tolerance: rms (root mean square over the cells,
+    /// the default) or max (the largest: every cell's error is bounded).
+    #[arg(long, value_name = "NORM", value_parser = ["rms", "max"])]
+    error_norm: Option<String>,
     /// Print nothing but errors.
     #[arg(long, short, global = true)]
     quiet: bool,
@@ -178,6 +183,10 @@ enum Command {
         /// Tolerances of adaptive-rkc in d per step [default: 3e-2, 1e-2, 1e-3, 1e-5 (the default)].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         rkc_tolerance: Vec<f64>,
+        /// Error norm of the ladder's adaptive-rkc rungs (see --error-norm);
+        /// with max their run folders are named adaptive-rkc-max_….
+        #[arg(long, value_name = "NORM", default_value = "rms", value_parser = ["rms", "max"])]
+        rkc_error_norm: String,
         /// Force-kernel threads of each run [default: all cores].
         #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
         threads: Option<u32>,
@@ -485,6 +494,7 @@ fn main() -> ExitCode {
             rkc_dt,
             adaptive_tolerance,
             rkc_tolerance,
+            rkc_error_norm,
             threads,
         }) => accuracy(AccuracyArgs {
             scenario,
@@ -499,6 +509,7 @@ fn main() -> ExitCode {
             reference_dt: *reference_dt,
             methods,
             lists: [euler_dt, heun_dt, rkc_dt, adaptive_tolerance, rkc_tolerance],
+            rkc_max_norm: rkc_error_norm == "max",
             threads: *threads,
             quiet: cli.quiet,
         }),
@@ -691,6 +702,8 @@ struct AccuracyArgs<'a> {
     methods: &'a [String],
     /// Steps of euler, heun, rkc and tolerances of adaptive-heun and adaptive-rkc.
     lists: [&'a Vec<f64>; 5],
+    /// Run the adaptive-rkc rungs with the max error norm.
+    rkc_max_norm: bool,
     threads: Option<u32>,
     quiet: bool,
 }
@@ -723,6 +736,11 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
                 dt: Some(if adaptive { dt0 } else { v }),
                 tolerance: adaptive.then_some(v),
             }));
+        }
+    }
+    if a.rkc_max_norm {
+        for r in ladder.iter_mut().filter(|r| r.method == "adaptive-rkc") {
+            r.method = colony::accuracy::ADAPTIVE_RKC_MAX.into();
         }
     }
     let out = a.out.clone().unwrap_or_else(|| {
@@ -827,6 +845,15 @@ fn plot(
     Ok(ExitCode::SUCCESS)
 }
 
+/// `rms` or `max` (clap has checked it is one of them).
+fn parse_norm(name: &str) -> colony::integrate::ErrorNorm {
+    if name == "max" {
+        colony::integrate::ErrorNorm::Max
+    } else {
+        colony::integrate::ErrorNorm::Rms
+    }
+}
+
 fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     let registry = colony::plugins::registry();
     let path = cli
@@ -841,6 +868,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
         stepper: cli.stepper.clone(),
         dt: cli.dt,
         tolerance: cli.tolerance,
+        error_norm: cli.error_norm.as_deref().map(parse_norm),
     }
     .apply(&mut scenario)?;
     scenario.resolve()?;

@@ -32,6 +32,8 @@ pub struct Overrides {
     pub dt: Option<f64>,
     /// Replace an adaptive stepper's tolerance.
     pub tolerance: Option<f64>,
+    /// Replace adaptive-rkc's error norm.
+    pub error_norm: Option<crate::integrate::ErrorNorm>,
 }
 
 impl Overrides {
@@ -87,6 +89,17 @@ impl Overrides {
                 },
                 (_, spec) => spec,
             };
+        }
+        if let Some(norm) = self.error_norm {
+            match &mut s.stepper {
+                StepperSpec::AdaptiveRkc { error_norm, .. } => *error_norm = norm,
+                other => {
+                    return Err(InputError(format!(
+                        "--error-norm applies to adaptive-rkc only; the stepper is {}",
+                        other.name()
+                    )));
+                }
+            }
         }
         s.validate().map_err(|e| {
             InputError(format!(

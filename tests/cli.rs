@@ -1399,6 +1399,66 @@ fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
 }
 
 #[test]
+fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("max");
+    let o = run_smoke(
+        &out,
+        &[
+            "--stepper",
+            "adaptive-rkc",
+            "--tolerance",
+            "1e-2",
+            "--error-norm",
+            "max",
+        ],
+    );
+    assert_success(&o, "adaptive-rkc with --error-norm max");
+    let ron = read(&out.join("run.ron"));
+    assert!(ron.contains("error_norm: Max"), "{ron}");
+    assert!(ron.contains("tolerance: 0.01"), "{ron}");
+    let o = run_smoke(&tmp.path().join("euler"), &["--error-norm", "max"]);
+    assert_input_error(&o, &["--error-norm", "adaptive-rkc only", "euler"]);
+    let o = run_smoke(
+        &tmp.path().join("bad"),
+        &["--stepper", "adaptive-rkc", "--error-norm", "l2"],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+
+    // In a comparison, --rkc-error-norm max runs the adaptive-rkc rungs with
+    // it, under their own name.
+    let acc = tmp.path().join("acc");
+    let o = accuracy_smoke(
+        &acc,
+        &[
+            "--until-time",
+            "0.3",
+            "--band-seeds",
+            "2",
+            "--methods",
+            "adaptive-rkc",
+            "--rkc-tolerance",
+            "1e-2",
+            "--rkc-error-norm",
+            "max",
+        ],
+    );
+    assert_success(&o, "accuracy with --rkc-error-norm max");
+    let csv = Csv::read(&acc.join("accuracy.csv"));
+    let rows: Vec<&Vec<String>> = csv.rows.iter().filter(|r| r[0] == "ladder").collect();
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0][1], "adaptive-rkc-max");
+    let dir = std::fs::read_dir(acc.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .find(|n| n.starts_with("adaptive-rkc"))
+        .unwrap();
+    assert!(dir.starts_with("adaptive-rkc-max_tol1e-2_seed"), "{dir}");
+    let ron = read(&acc.join("runs").join(&dir).join("run.ron"));
+    assert!(ron.contains("error_norm: Max"), "{ron}");
+}
+
+#[test]
 fn accuracy_resume_reads_back_completed_runs_and_runs_the_rest() {
     // A comparison extended with another seed: the completed runs are read
     // back (wall times included), a run cut short is run again, and only
