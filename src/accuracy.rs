@@ -24,7 +24,8 @@
 //!    one seed-to-seed spread for every method, the reference's own check
 //!    included. What can still be compared is the *bias*: the difference of
 //!    a rung's ensemble mean from the reference ensemble's mean, with its
-//!    standard error. `ensemble.csv` gives both per observable, and whether
+//!    standard error (and the paired one, of the seed-by-seed differences).
+//!    `ensemble.csv` gives them per observable, and whether
 //!    the bias lies inside the seed-to-seed spread; with few seeds the
 //!    standard error is a large part of the spread, so read the two together.
 //!
@@ -666,6 +667,14 @@ pub struct EnsembleRow {
     /// Per observable: (ensemble mean, bias against the reference ensemble's
     /// mean, standard error of the bias, seed-to-seed spread of the reference).
     pub observables: BTreeMap<String, (f64, f64, f64, f64)>,
+    /// Per observable, the paired standard error: of the mean difference
+    /// between the rung's and the reference's run at the same seed, over
+    /// the seeds both completed (NaN below two). Runs at one seed start
+    /// from the same cells, and their observables stay correlated for
+    /// several division times, so this is often much smaller than the
+    /// unpaired standard error; a bias many paired standard errors from 0 is
+    /// the method's, even when it is inside the band.
+    pub paired_se: BTreeMap<String, f64>,
 }
 
 impl EnsembleRow {
@@ -704,8 +713,28 @@ pub fn ensemble_rows(report: &AccuracyReport) -> Vec<EnsembleRow> {
             let runs: Vec<&RunResult> = std::iter::once(first).chain(more.iter()).collect();
             let done: Vec<&&RunResult> = runs.iter().filter(|r| r.failure.is_none()).collect();
             let walls: Vec<f64> = done.iter().map(|r| r.wall.as_secs_f64()).collect();
+            let reference_at = |seed: u64| {
+                std::iter::once(&report.reference)
+                    .chain(report.band.iter())
+                    .find(|r| r.seed == seed && r.failure.is_none())
+            };
             let mut observables = BTreeMap::new();
+            let mut paired_se = BTreeMap::new();
             for (name, &(mr, sdr, nr)) in &report.spread {
+                let diffs: Vec<f64> = done
+                    .iter()
+                    .filter_map(|r| {
+                        let own = r.observables.get(name)?;
+                        let other = reference_at(r.seed)?.observables.get(name)?;
+                        Some(own - other)
+                    })
+                    .collect();
+                let se = if diffs.len() >= 2 {
+                    mean_sd(&diffs).1 / (diffs.len() as f64).sqrt()
+                } else {
+                    f64::NAN
+                };
+                paired_se.insert(name.clone(), se);
                 let vals: Vec<f64> = done
                     .iter()
                     .filter_map(|r| r.observables.get(name).copied())
@@ -727,6 +756,7 @@ pub fn ensemble_rows(report: &AccuracyReport) -> Vec<EnsembleRow> {
                     walls.iter().sum::<f64>() / walls.len() as f64
                 },
                 observables,
+                paired_se,
             }
         })
         .collect()
@@ -772,7 +802,10 @@ fn write_ensemble(rows: &[EnsembleRow], out: &Path) -> Result<(), RunError> {
         .collect();
     let mut text = String::from("method,dt,tolerance,seeds,stable_seeds,mean_wall_s,within_band");
     for n in &names {
-        let _ = write!(text, ",{n}_mean,{n}_bias,{n}_bias_se,{n}_spread");
+        let _ = write!(
+            text,
+            ",{n}_mean,{n}_bias,{n}_bias_se,{n}_spread,{n}_paired_se"
+        );
     }
     text.push('\n');
     for r in rows {
@@ -790,9 +823,10 @@ fn write_ensemble(rows: &[EnsembleRow], out: &Path) -> Result<(), RunError> {
         for n in &names {
             match r.observables.get(*n) {
                 Some(&(m, b, se, sp)) => {
-                    let _ = write!(text, ",{m},{b},{se},{sp}");
+                    let paired = fmt_opt(r.paired_se.get(*n).copied());
+                    let _ = write!(text, ",{m},{b},{se},{sp},{paired}");
                 }
-                None => text.push_str(",,,,"),
+                None => text.push_str(",,,,,"),
             }
         }
         text.push('\n');

@@ -1385,6 +1385,12 @@ fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
         );
         assert!((ens.float(r, "radial_order_mean") - mean(&runs)).abs() < 1e-12);
         assert!(ens.float(r, "radial_order_bias_se") > 0.0);
+        // The paired standard error: of the seed-by-seed differences.
+        let diffs: Vec<f64> = runs.iter().zip(&reference).map(|(a, b)| a - b).collect();
+        let m = mean(&diffs);
+        let sd = (diffs.iter().map(|d| (d - m).powi(2)).sum::<f64>() / 2.0).sqrt();
+        let paired = ens.float(r, "radial_order_paired_se");
+        assert!((paired - sd / 3f64.sqrt()).abs() < 1e-12, "{paired}");
         // Euler at the reference's step is inside the band.
         if (method, dt) == ("euler", "0.05") {
             assert_eq!(ens.int(r, "within_band"), 1, "{:?}", row);
@@ -1614,6 +1620,7 @@ fn accuracy_reuses_the_reference_runs_for_a_rung_that_is_the_reference() {
     let ens = Csv::read(&out.join("ensemble.csv"));
     assert_eq!(ens.rows[0][1], "0.05");
     assert_eq!(ens.float(0, "radial_order_bias"), 0.0);
+    assert_eq!(ens.float(0, "radial_order_paired_se"), 0.0);
     assert_eq!(ens.int(0, "within_band"), 1);
 }
 
