@@ -123,7 +123,7 @@ pub struct AccuracyOptions {
     pub force: bool,
     /// Go on with an earlier comparison in `out`: read back each run whose
     /// folder holds a completed run with the same resolved settings
-    /// ([`reusable_run`]), and run the rest.
+    /// ([`is_completed_run`]), and run the rest.
     pub resume: bool,
     /// `t/T` at which every run stops and is compared.
     pub until_time: f64,
@@ -263,56 +263,41 @@ fn run_one(
     opts: &AccuracyOptions,
 ) -> Result<RunResult, RunError> {
     let mut scenario = Scenario::load(path, registry)?;
+    let (stepper, error_norm) = rung.stepper();
     Overrides {
         seed,
         until_cells: None,
         until_time: Some(opts.until_time),
-        stepper: Some(rung.stepper().0),
+        stepper: Some(stepper),
         dt: rung.dt,
         tolerance: rung.tolerance,
-        error_norm: rung.stepper().1,
+        error_norm,
     }
     .apply(&mut scenario)?;
     scenario.resolve()?;
     let seed = scenario.settings.seed;
-    if opts.resume
-        && let Some((wall, steps)) = reusable_run(dir, &scenario.resolved_ron(), opts.until_time)
-    {
-        let (evaluations, rejected) = timing_sums(&dir.join("timing.csv"));
-        let cells = match last_snapshot(dir) {
-            Some(p) => read_cells(&p)?,
-            None => HashMap::new(),
+    let reused = opts.resume && is_completed_run(dir, &scenario.resolved_ron(), opts.until_time);
+    let failure = if reused {
+        None
+    } else {
+        let run_opts = RunOptions {
+            out: dir.to_path_buf(),
+            force: opts.force || opts.resume,
+            threads: opts.threads,
+            progress: ProgressMode::Quiet,
+            interrupt: opts.interrupt.clone(),
         };
-        return Ok(RunResult {
-            rung: rung.clone(),
-            seed,
-            failure: None,
-            wall,
-            steps,
-            evaluations,
-            rejected,
-            cells,
-            observables: last_observables(&dir.join("observables.csv")),
-            reused: true,
-        });
-    }
-    let run_opts = RunOptions {
-        out: dir.to_path_buf(),
-        force: opts.force || opts.resume,
-        threads: opts.threads,
-        progress: ProgressMode::Quiet,
-        interrupt: opts.interrupt.clone(),
-    };
-    let failure = match run(&mut scenario, &run_opts) {
-        Ok(s) if s.interrupted => return Err(RunError::Input("interrupted".into())),
-        Ok(_) => None,
-        Err(RunError::Simulation(m)) => Some(m),
-        Err(e) => return Err(e),
+        match run(&mut scenario, &run_opts) {
+            Ok(s) if s.interrupted => return Err(RunError::Input("interrupted".into())),
+            Ok(_) => None,
+            Err(RunError::Simulation(m)) => Some(m),
+            Err(e) => return Err(e),
+        }
     };
     // Wall time and steps from the frames the run wrote (up to the failure,
-    // for one that failed), the same numbers a resumed comparison reads back.
+    // for one that failed), whether it ran now or in an earlier comparison.
     let (wall, steps, _) = timing_progress(dir).unwrap_or((0.0, 0, 0.0));
-    let wall = Duration::from_secs_f64(wall.max(0.0));
+    let wall = Duration::from_secs_f64(if wall.is_finite() { wall.max(0.0) } else { 0.0 });
     let (evaluations, rejected) = timing_sums(&dir.join("timing.csv"));
     let cells = match (&failure, last_snapshot(dir)) {
         (None, Some(p)) => read_cells(&p)?,
@@ -333,7 +318,7 @@ fn run_one(
         rejected,
         cells,
         observables,
-        reused: false,
+        reused,
     })
 }
 
@@ -356,11 +341,10 @@ fn timing_progress(dir: &Path) -> Option<(f64, u64, f64)> {
 
 /// Whether `dir` holds a completed run of the scenario whose resolved
 /// settings are `resolved` (its `run.ron` without the comment lines, which
-/// name the build) that reached `until_time`: its wall seconds (the sum of
-/// `timing.csv`'s frames) and steps, or `None` when it must be run again (no
-/// run, other settings, or a run that failed or was interrupted before
-/// `until_time`).
-pub fn reusable_run(dir: &Path, resolved: &str, until_time: f64) -> Option<(Duration, u64)> {
+/// name the build) that reached `until_time`; when not (no run, other
+/// settings, or a run that failed or was interrupted before `until_time`),
+/// it must be run again.
+pub fn is_completed_run(dir: &Path, resolved: &str, until_time: f64) -> bool {
     let strip = |s: &str| -> String {
         s.lines()
             .filter(|l| !l.trim_start().starts_with("//"))
@@ -370,18 +354,18 @@ pub fn reusable_run(dir: &Path, resolved: &str, until_time: f64) -> Option<(Dura
             .trim()
             .to_string()
     };
-    let earlier = std::fs::read_to_string(dir.join("run.ron")).ok()?;
-    if strip(&earlier) != strip(resolved) {
-        return None;
-    }
-    let (wall, steps, t) = timing_progress(dir)?;
+    let Ok(earlier) = std::fs::read_to_string(dir.join("run.ron")) else {
+        return false;
+    };
     // The last frame of a completed run is the stop itself; one that failed
     // or was interrupted ends earlier. Frames are written with full
     // precision, so a relative slack of 1e-9 only absorbs rounding.
-    let done = t >= until_time * (1.0 - 1e-9)
+    strip(&earlier) == strip(resolved)
+        && timing_progress(dir).is_some_and(|(wall, _, t)| {
+            wall.is_finite() && wall >= 0.0 && t >= until_time * (1.0 - 1e-9)
+        })
         && last_snapshot(dir).is_some()
-        && !last_observables(&dir.join("observables.csv")).is_empty();
-    (done && wall.is_finite() && wall >= 0.0).then(|| (Duration::from_secs_f64(wall), steps))
+        && !last_observables(&dir.join("observables.csv")).is_empty()
 }
 
 /// RMS position and orientation differences of the cells both runs have,
