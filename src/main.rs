@@ -509,7 +509,7 @@ fn main() -> ExitCode {
             reference_dt: *reference_dt,
             methods,
             lists: [euler_dt, heun_dt, rkc_dt, adaptive_tolerance, rkc_tolerance],
-            rkc_max_norm: rkc_error_norm == "max",
+            rkc_max_norm: parse_norm(rkc_error_norm) == colony::integrate::ErrorNorm::Max,
             threads: *threads,
             quiet: cli.quiet,
         }),
