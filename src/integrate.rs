@@ -1312,9 +1312,6 @@ mod tests {
         // setting (1e-2) the overlap is right to within about the tolerance
         // (7e-3 d), but once it has relaxed to a few 1e-4 d that is a large
         // relative error (×7 at t = 2).
-        let physics = Physics::default();
-        let law = ContactLaw::new(physics.width, physics.stiffness);
-        let (l, h0) = (5.0, 0.1);
         let default_tolerance =
             match crate::scenario::StepperSpec::from_name("adaptive-rkc", 0.005, None) {
                 Some(crate::scenario::StepperSpec::AdaptiveRkc { tolerance, .. }) => tolerance,
@@ -1327,51 +1324,26 @@ mod tests {
                 SpectralEstimate::Gershgorin,
             ] {
                 let mut stepper = AdaptiveRkc::new(tol, 0.005, 1e-9, 0.1).with_estimate(estimate);
-                let mut state = CellState::default();
-                state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, l, 0.0, 0);
-                state.push(
-                    Entity::PLACEHOLDER,
-                    DVec2::new(0.0, 1.0 - h0),
-                    0.0,
-                    l,
-                    0.0,
-                    0,
-                );
-                let mut grid = crate::neighbours::NeighbourGrid::default();
-                let mut forces = ContactForces::default();
-                let (mut t, mut worst, mut worst_abs, mut steps) = (0.0, 0.0f64, 0.0f64, 0);
-                while t < 2.0 - 1e-9 {
-                    grid.rebuild(&state, 1.0).unwrap();
-                    forces.compute(&grid, &law, None);
-                    let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
-                    let bound = dynamics.stiffness_bound(&state).unwrap();
-                    t += stepper.step(&mut state, &mut dynamics, 2.0 - t).unwrap().dt;
-                    steps += 1;
-                    if steps == 1 {
+                let r = crate::mechanics::two_rods::relax(&mut stepper, 2.0, |s, bound, k| {
+                    if k == 1 {
                         // Exactly parallel rods: the torque jumps at any tilt,
                         // so a finite difference sees a huge slope; the
                         // estimate is capped by the Gershgorin bound.
-                        assert!(
-                            stepper.rho <= bound,
-                            "ρ {} above the bound {bound}",
-                            stepper.rho
-                        );
+                        assert!(s.rho <= bound, "ρ {} above the bound {bound}", s.rho);
                     }
-                    let h = 1.0 - (state.pos[1].y - state.pos[0].y);
-                    let exact =
-                        (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);
-                    worst = worst.max((h - exact).abs() / exact);
-                    worst_abs = worst_abs.max((h - exact).abs());
-                    // Side by side: no torque, no sliding along the axis.
-                    assert_eq!(state.theta, vec![0.0, 0.0]);
-                    assert_eq!(state.pos[0].x, 0.0);
-                }
-                assert!((t - 2.0).abs() < 1e-12, "{estimate:?}: ended at {t}");
-                let h_end = 1.0 - (state.pos[1].y - state.pos[0].y);
-                assert!(h_end < 0.5 * h0, "rods barely separated: h = {h_end}");
+                });
+                assert!((r.t - 2.0).abs() < 1e-12, "{estimate:?}: ended at {}", r.t);
                 assert!(
-                    worst_abs < 10.0 * tol && worst < relative,
-                    "tolerance {tol}, {estimate:?}: error {worst_abs} d, relative {worst} in {steps} steps"
+                    r.h_end < 0.5 * crate::mechanics::two_rods::H0,
+                    "rods barely separated: h = {}",
+                    r.h_end
+                );
+                assert!(
+                    r.worst_absolute < 10.0 * tol && r.worst_relative < relative,
+                    "tolerance {tol}, {estimate:?}: error {} d, relative {} in {} steps",
+                    r.worst_absolute,
+                    r.worst_relative,
+                    r.steps
                 );
             }
         }

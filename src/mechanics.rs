@@ -423,12 +423,96 @@ impl ContactForces {
     }
 }
 
+/// The exact two-rod law of MODEL.md, for the steppers' tests: two
+/// identical parallel rods of length `L` side by side, overlapping by `H0`,
+/// separate as `h(t) = (h0^-1/2 + F0 √d t / (ζ l))^-2`.
+#[cfg(test)]
+pub(crate) mod two_rods {
+    use super::{ContactForces, ContactLaw};
+    use crate::integrate::{Dynamics, Stepper};
+    use crate::neighbours::{CellState, NeighbourGrid};
+    use crate::params::Physics;
+    use bevy_ecs::entity::Entity;
+    use glam::DVec2;
+
+    /// Rod length, in `d`.
+    pub const L: f64 = 5.0;
+    /// Initial overlap, in `d`.
+    pub const H0: f64 = 0.1;
+
+    /// How a stepper followed the law.
+    pub struct Relaxation {
+        /// Largest relative error of the overlap at a step end.
+        pub worst_relative: f64,
+        /// Largest absolute error, in `d`.
+        pub worst_absolute: f64,
+        /// Steps taken.
+        pub steps: usize,
+        /// Time reached.
+        pub t: f64,
+        /// Overlap at the end.
+        pub h_end: f64,
+    }
+
+    /// Relax the pair with `stepper` to `t_end` at the default physics,
+    /// checking at every step that the rods neither turn nor slide, and
+    /// calling `after_step(stepper, Gershgorin bound at the step's start,
+    /// step number from 1)`.
+    pub fn relax<S: Stepper + ?Sized>(
+        stepper: &mut S,
+        t_end: f64,
+        mut after_step: impl FnMut(&S, f64, usize),
+    ) -> Relaxation {
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let mut state = CellState::default();
+        state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, L, 0.0, 0);
+        state.push(
+            Entity::PLACEHOLDER,
+            DVec2::new(0.0, 1.0 - H0),
+            0.0,
+            L,
+            0.0,
+            0,
+        );
+        let mut grid = NeighbourGrid::default();
+        let mut forces = ContactForces::default();
+        let (mut t, mut steps) = (0.0, 0);
+        let (mut worst_relative, mut worst_absolute) = (0.0f64, 0.0f64);
+        while t < t_end - 1e-9 {
+            grid.rebuild(&state, 1.0).unwrap();
+            forces.compute(&grid, &law, None);
+            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+            let bound = dynamics.stiffness_bound(&state).unwrap();
+            t += stepper
+                .step(&mut state, &mut dynamics, t_end - t)
+                .unwrap()
+                .dt;
+            steps += 1;
+            after_step(stepper, bound, steps);
+            let h = 1.0 - (state.pos[1].y - state.pos[0].y);
+            let exact = (H0.powf(-0.5) + physics.stiffness * t / (physics.friction * L)).powi(-2);
+            worst_relative = worst_relative.max((h - exact).abs() / exact);
+            worst_absolute = worst_absolute.max((h - exact).abs());
+            // Side by side: no torque, no sliding along the axis.
+            assert_eq!(state.theta, vec![0.0, 0.0]);
+            assert_eq!(state.pos[0].x, 0.0);
+            assert_eq!(state.pos[1].x, 0.0);
+        }
+        Relaxation {
+            worst_relative,
+            worst_absolute,
+            steps,
+            t,
+            h_end: 1.0 - (state.pos[1].y - state.pos[0].y),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::integrate::Dynamics;
     use crate::neighbours::CellState;
-    use crate::params::Physics;
     use bevy_ecs::entity::Entity;
     use rand::{RngExt, SeedableRng};
 
@@ -444,50 +528,26 @@ mod tests {
         // to 5 % relative over 2 time units, while the overlap falls 200×
         // (Euler at the paper's step, the reference method, is off by 3.5 %;
         // adaptive-rkc's default tolerance, 1e-5 d per step, by 4.4 %).
-        let physics = Physics::default();
-        let law = ContactLaw::new(physics.width, physics.stiffness);
-        let (l, h0) = (5.0, 0.1);
         let guard = crate::scenario::GuardSpec::default();
         for (name, _) in crate::scenario::StepperSpec::NAMES {
             let spec = crate::scenario::StepperSpec::from_name(name, 0.005, None).unwrap();
             let mut stepper = spec.build(guard.max_displacement);
-            let tolerance = 0.05;
-            let mut state = CellState::default();
-            state.push(Entity::PLACEHOLDER, DVec2::new(0.0, 0.0), 0.0, l, 0.0, 0);
-            state.push(
-                Entity::PLACEHOLDER,
-                DVec2::new(0.0, 1.0 - h0),
-                0.0,
-                l,
-                0.0,
-                0,
-            );
-            let mut grid = NeighbourGrid::default();
-            let mut forces = ContactForces::default();
-            let (mut t, mut steps) = (0.0, 0);
-            let mut worst: f64 = 0.0;
-            while t < 2.0 - 1e-9 {
-                grid.rebuild(&state, 1.0).unwrap();
-                forces.compute(&grid, &law, None);
-                let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
-                t += stepper.step(&mut state, &mut dynamics, 2.0 - t).unwrap().dt;
-                steps += 1;
-                let h = 1.0 - (state.pos[1].y - state.pos[0].y);
-                let exact =
-                    (h0.powf(-0.5) + physics.stiffness * t / (physics.friction * l)).powi(-2);
-                worst = worst.max((h - exact).abs() / exact);
-                // Side by side: no torque, no sliding along the axis.
-                assert_eq!(state.theta, vec![0.0, 0.0], "{name}");
-                assert_eq!(state.pos[0].x, 0.0, "{name}");
-                assert_eq!(state.pos[1].x, 0.0, "{name}");
-            }
-            assert!((t - 2.0).abs() < 1e-12, "{name}: ended at {t}");
-            let h_end = 1.0 - (state.pos[1].y - state.pos[0].y);
-            assert!(h_end < 0.5 * h0, "rods barely separated: h = {h_end}");
-            eprintln!("{name} ({spec:?}): relative error {worst:.4} in {steps} steps");
+            let r = two_rods::relax(&mut *stepper, 2.0, |_, _, _| {});
+            assert!((r.t - 2.0).abs() < 1e-12, "{name}: ended at {}", r.t);
             assert!(
-                worst < tolerance,
-                "{name} ({spec:?}): relative error {worst} in {steps} steps"
+                r.h_end < 0.5 * two_rods::H0,
+                "rods barely separated: h = {}",
+                r.h_end
+            );
+            eprintln!(
+                "{name} ({spec:?}): relative error {:.4} in {} steps",
+                r.worst_relative, r.steps
+            );
+            assert!(
+                r.worst_relative < 0.05,
+                "{name} ({spec:?}): relative error {} in {} steps",
+                r.worst_relative,
+                r.steps
             );
         }
     }
