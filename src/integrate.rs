@@ -1324,14 +1324,19 @@ mod tests {
                 SpectralEstimate::Gershgorin,
             ] {
                 let mut stepper = AdaptiveRkc::new(tol, 0.005, 1e-9, 0.1).with_estimate(estimate);
-                let r = crate::mechanics::two_rods::relax(&mut stepper, 2.0, |s, bound, k| {
-                    if k == 1 {
-                        // Exactly parallel rods: the torque jumps at any tilt,
-                        // so a finite difference sees a huge slope; the
-                        // estimate is capped by the Gershgorin bound.
-                        assert!(s.rho <= bound, "ρ {} above the bound {bound}", s.rho);
-                    }
-                });
+                let r = crate::mechanics::two_rods::relax(
+                    &format!("tolerance {tol}, {estimate:?}"),
+                    &mut stepper,
+                    2.0,
+                    |s, bound, k| {
+                        if k == 1 {
+                            // Exactly parallel rods: the torque jumps at any tilt,
+                            // so a finite difference sees a huge slope; the
+                            // estimate is capped by the Gershgorin bound.
+                            assert!(s.rho <= bound, "ρ {} above the bound {bound}", s.rho);
+                        }
+                    },
+                );
                 assert!((r.t - 2.0).abs() < 1e-12, "{estimate:?}: ended at {}", r.t);
                 assert!(
                     r.h_end < 0.5 * crate::mechanics::two_rods::H0,

@@ -454,11 +454,12 @@ pub(crate) mod two_rods {
         pub h_end: f64,
     }
 
-    /// Relax the pair with `stepper` to `t_end` at the default physics,
-    /// checking at every step that the rods neither turn nor slide, and
-    /// calling `after_step(stepper, Gershgorin bound at the step's start,
-    /// step number from 1)`.
+    /// Relax the pair with `stepper` (named `label` in failures) to `t_end`
+    /// at the default physics, checking at every step that the rods neither
+    /// turn nor slide, and calling `after_step(stepper, Gershgorin bound at
+    /// the step's start, step number from 1)`.
     pub fn relax<S: Stepper + ?Sized>(
+        label: &str,
         stepper: &mut S,
         t_end: f64,
         mut after_step: impl FnMut(&S, f64, usize),
@@ -495,9 +496,9 @@ pub(crate) mod two_rods {
             worst_relative = worst_relative.max((h - exact).abs() / exact);
             worst_absolute = worst_absolute.max((h - exact).abs());
             // Side by side: no torque, no sliding along the axis.
-            assert_eq!(state.theta, vec![0.0, 0.0]);
-            assert_eq!(state.pos[0].x, 0.0);
-            assert_eq!(state.pos[1].x, 0.0);
+            assert_eq!(state.theta, vec![0.0, 0.0], "{label}, step {steps}");
+            assert_eq!(state.pos[0].x, 0.0, "{label}, step {steps}");
+            assert_eq!(state.pos[1].x, 0.0, "{label}, step {steps}");
         }
         Relaxation {
             worst_relative,
@@ -532,7 +533,7 @@ mod tests {
         for (name, _) in crate::scenario::StepperSpec::NAMES {
             let spec = crate::scenario::StepperSpec::from_name(name, 0.005, None).unwrap();
             let mut stepper = spec.build(guard.max_displacement);
-            let r = two_rods::relax(&mut *stepper, 2.0, |_, _, _| {});
+            let r = two_rods::relax(name, &mut *stepper, 2.0, |_, _, _| {});
             assert!((r.t - 2.0).abs() < 1e-12, "{name}: ended at {}", r.t);
             assert!(
                 r.h_end < 0.5 * two_rods::H0,
