@@ -6,6 +6,7 @@ pub mod bench;
 pub mod chart;
 pub mod collect;
 pub mod components;
+pub mod contact_batch;
 pub mod correlation;
 pub mod draw;
 pub mod engine;

@@ -12,6 +12,7 @@
 //! order, and adds the results in a fixed order, so the forces are
 //! bit-identical for any number of threads.
 
+use crate::contact_batch::PairBatch;
 use crate::geometry::closest_points_segments;
 use crate::neighbours::{NeighbourGrid, Rod};
 use bevy_ecs::prelude::*;
@@ -254,6 +255,8 @@ struct ChunkScratch {
     remote: Vec<(u32, DVec2, f64)>,
     /// Largest overlap in the chunk's pairs.
     max_overlap: f64,
+    /// Pairs waiting to be evaluated.
+    batch: Box<PairBatch>,
 }
 
 /// Rods per task of the force kernel. Fixed, so that the work of every
@@ -324,9 +327,9 @@ impl<'a> Partners<'a> {
 
 /// Contacts of the rods of one chunk (sorted indices `base..base + out.len()`)
 /// with every partner after them in sorted order: each pair is evaluated
-/// once. Actions and reactions on rods inside the chunk go into `out`;
-/// reactions on rods after the chunk go into `scratch.remote`, in evaluation
-/// order.
+/// once, in batches ([`crate::contact_batch`]). Actions and reactions on
+/// rods inside the chunk go into `out`; reactions on rods after the chunk
+/// go into `scratch.remote`, in evaluation order.
 fn chunk_contacts(
     rods: &[Rod],
     partners: Partners<'_>,
@@ -340,29 +343,67 @@ fn chunk_contacts(
         near,
         remote,
         max_overlap,
+        batch,
     } = scratch;
     remote.clear();
     *max_overlap = 0.0;
+    let mut sink = ChunkSink {
+        base,
+        end,
+        out,
+        remote,
+        max_overlap: 0.0,
+    };
     for k in base..end {
-        let a = &rods[k];
         for &m in partners.of(k, near) {
-            let m = m as usize;
-            let b = &rods[m];
-            if let Some(c) = contact(a, b, law) {
-                *max_overlap = max_overlap.max(c.overlap);
-                let slot = &mut out[k - base];
-                slot.0 += c.force;
-                slot.1 += (c.point - a.c).perp_dot(c.force);
-                let reaction = (m, -c.force, (c.other_point - b.c).perp_dot(-c.force));
-                if m < end {
-                    let slot = &mut out[m - base];
-                    slot.0 += reaction.1;
-                    slot.1 += reaction.2;
-                } else {
-                    remote.push((m as u32, reaction.1, reaction.2));
-                }
+            batch.push(rods, k as u32, m);
+            if batch.is_full() {
+                sink.add(batch, rods, law);
             }
         }
+    }
+    sink.add(batch, rods, law);
+    *max_overlap = sink.max_overlap;
+}
+
+/// Where [`chunk_contacts`] adds its contacts.
+struct ChunkSink<'a> {
+    base: usize,
+    end: usize,
+    out: &'a mut [(DVec2, f64)],
+    remote: &'a mut Vec<(u32, DVec2, f64)>,
+    max_overlap: f64,
+}
+
+impl ChunkSink<'_> {
+    /// Evaluate `batch` and add its contacts in the order its pairs were
+    /// pushed; then empty it.
+    #[inline(always)]
+    fn add(&mut self, batch: &mut PairBatch, rods: &[Rod], law: &ContactLaw) {
+        batch.evaluate(law);
+        let mut max_overlap = self.max_overlap;
+        for p in 0..batch.len() {
+            let Some(c) = batch.contact(p, rods, law) else {
+                continue;
+            };
+            if c.overlap > max_overlap {
+                max_overlap = c.overlap;
+            }
+            let (k, m) = (c.first as usize, c.second as usize);
+            let slot = &mut self.out[k - self.base];
+            slot.0 += c.force;
+            slot.1 += c.torque_first;
+            let reaction = -c.force;
+            if m < self.end {
+                let slot = &mut self.out[m - self.base];
+                slot.0 += reaction;
+                slot.1 += c.torque_second;
+            } else {
+                self.remote.push((c.second, reaction, c.torque_second));
+            }
+        }
+        self.max_overlap = max_overlap;
+        batch.clear();
     }
 }
 

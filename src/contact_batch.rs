@@ -1,0 +1,487 @@
+//! The contact law of [`crate::mechanics::contact`], evaluated for a batch
+//! of pairs at once in the vector registers.
+//!
+//! The scalar [`contact`] is a chain of dependent divisions, square roots
+//! and data-dependent branches (clamps, the near-parallel window, the early
+//! rejections), so one pair at a time it runs at the latency of that chain
+//! and at the cost of its mispredicted branches. Here the same arithmetic
+//! runs branch-free over [`BATCH`] pairs laid out as separate arrays, every
+//! branch turned into a select between values that are both computed, so
+//! the compiler vectorises the loop (2 lanes of `f64` with SSE2, 4 with
+//! AVX2 and 8 with AVX-512, chosen when the process starts).
+//!
+//! Every operation is the one [`contact`] does, in the same order, and no
+//! operation is fused (Rust never contracts `a * b + c`), so each lane's
+//! result is bit-identical to [`contact`]'s for the same pair on any
+//! machine and with any lane width. The two cases that take other formulas
+//! there, exactly parallel axes (`|u_a × u_b| <` [`PARALLEL_EPS`]) and
+//! crossing axes (`δ ≤` [`CROSSING_EPS`]` d`), are rare; such a pair is
+//! marked and evaluated by [`contact`] itself.
+
+use crate::geometry::PARALLEL_EPS;
+use crate::mechanics::{CROSSING_EPS, Contact, ContactLaw, contact};
+use crate::neighbours::Rod;
+use glam::DVec2;
+
+/// Pairs per batch.
+pub const BATCH: usize = 64;
+
+/// What [`PairBatch::evaluate`] found for one pair.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[repr(u8)]
+enum Outcome {
+    /// The rods do not overlap.
+    #[default]
+    Apart = 0,
+    /// The rods overlap; the lane's outputs hold the contact.
+    Touch = 1,
+    /// Parallel or crossing axes: evaluate with [`contact`].
+    Scalar = 2,
+}
+
+/// Up to [`BATCH`] pairs of rods and their contacts, as separate arrays.
+#[derive(Clone, Debug)]
+pub struct PairBatch {
+    len: usize,
+    /// The pair's indices, as given to [`PairBatch::push`].
+    pub first: [u32; BATCH],
+    /// The second rod's index.
+    pub second: [u32; BATCH],
+    a: RodLanes,
+    b: RodLanes,
+    fx: [f64; BATCH],
+    fy: [f64; BATCH],
+    torque_a: [f64; BATCH],
+    torque_b: [f64; BATCH],
+    overlap: [f64; BATCH],
+    outcome: [Outcome; BATCH],
+}
+
+/// One side of the batch's pairs, a coordinate per array.
+#[derive(Clone, Debug)]
+struct RodLanes {
+    cx: [f64; BATCH],
+    cy: [f64; BATCH],
+    ux: [f64; BATCH],
+    uy: [f64; BATCH],
+    h: [f64; BATCH],
+}
+
+impl Default for RodLanes {
+    fn default() -> Self {
+        // Padding lanes hold two unit rods far apart: finite, and apart.
+        Self {
+            cx: [0.0; BATCH],
+            cy: [0.0; BATCH],
+            ux: [1.0; BATCH],
+            uy: [0.0; BATCH],
+            h: [0.0; BATCH],
+        }
+    }
+}
+
+impl RodLanes {
+    #[inline]
+    fn set(&mut self, p: usize, r: &Rod) {
+        self.cx[p] = r.c.x;
+        self.cy[p] = r.c.y;
+        self.ux[p] = r.u.x;
+        self.uy[p] = r.u.y;
+        self.h[p] = r.h;
+    }
+}
+
+impl Default for PairBatch {
+    fn default() -> Self {
+        let b = RodLanes {
+            cx: [1e6; BATCH],
+            ..RodLanes::default()
+        };
+        Self {
+            len: 0,
+            first: [0; BATCH],
+            second: [0; BATCH],
+            a: RodLanes::default(),
+            b,
+            fx: [0.0; BATCH],
+            fy: [0.0; BATCH],
+            torque_a: [0.0; BATCH],
+            torque_b: [0.0; BATCH],
+            overlap: [0.0; BATCH],
+            outcome: [Outcome::Apart; BATCH],
+        }
+    }
+}
+
+/// One evaluated pair of a batch: its indices and, when the rods overlap,
+/// the contact with the torques it exerts on each rod.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairContact {
+    /// The first rod's index.
+    pub first: u32,
+    /// The second rod's index.
+    pub second: u32,
+    /// Force on the first rod (the second takes its negative).
+    pub force: DVec2,
+    /// Torque of `force` on the first rod, `(p_a − c_a) × F`.
+    pub torque_first: f64,
+    /// Torque of `−force` on the second rod, `(p_b − c_b) × (−F)`.
+    pub torque_second: f64,
+    /// Overlap `h = d − δ > 0`.
+    pub overlap: f64,
+}
+
+impl PairContact {
+    fn from_contact(first: u32, second: u32, a: &Rod, b: &Rod, c: Contact) -> Self {
+        Self {
+            first,
+            second,
+            force: c.force,
+            torque_first: (c.point - a.c).perp_dot(c.force),
+            torque_second: (c.other_point - b.c).perp_dot(-c.force),
+            overlap: c.overlap,
+        }
+    }
+}
+
+impl PairBatch {
+    /// Whether the batch holds [`BATCH`] pairs.
+    #[inline]
+    pub fn is_full(&self) -> bool {
+        self.len == BATCH
+    }
+
+    /// Whether the batch holds no pairs.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Add the pair of rods `rods[first]` and `rods[second]`; the batch
+    /// must not be full.
+    #[inline]
+    pub fn push(&mut self, rods: &[Rod], first: u32, second: u32) {
+        let p = self.len;
+        self.first[p] = first;
+        self.second[p] = second;
+        self.a.set(p, &rods[first as usize]);
+        self.b.set(p, &rods[second as usize]);
+        self.len = p + 1;
+    }
+
+    /// Number of pairs in the batch.
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Evaluate the batch's pairs with the widest vector unit the machine
+    /// has; then [`PairBatch::contact`] reads the results.
+    #[inline]
+    pub fn evaluate(&mut self, law: &ContactLaw) {
+        self.evaluate_with(vector_width(), law);
+    }
+
+    fn evaluate_with(&mut self, width: usize, law: &ContactLaw) {
+        if self.len > 0 {
+            evaluate(width, self, law);
+        }
+    }
+
+    /// The contact of evaluated pair `p`, `None` when its rods do not touch.
+    /// `rods` is the slice the pairs were pushed from (a pair of parallel or
+    /// crossing axes is evaluated here, by [`contact`]).
+    #[inline(always)]
+    pub fn contact(&self, p: usize, rods: &[Rod], law: &ContactLaw) -> Option<PairContact> {
+        match self.outcome[p] {
+            Outcome::Apart => None,
+            Outcome::Touch => Some(PairContact {
+                first: self.first[p],
+                second: self.second[p],
+                force: DVec2::new(self.fx[p], self.fy[p]),
+                torque_first: self.torque_a[p],
+                torque_second: self.torque_b[p],
+                overlap: self.overlap[p],
+            }),
+            Outcome::Scalar => {
+                let (i, j) = (self.first[p], self.second[p]);
+                let (a, b) = (&rods[i as usize], &rods[j as usize]);
+                contact(a, b, law).map(|c| PairContact::from_contact(i, j, a, b, c))
+            }
+        }
+    }
+
+    /// Empty the batch. The lanes from [`PairBatch::len`] on are evaluated
+    /// too (the loop has a fixed length) and ignored: they hold the finite
+    /// rods of an earlier batch, or the defaults.
+    #[inline]
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+}
+
+/// Evaluates every lane, compiled for `width` lanes (at most
+/// [`vector_width`]).
+fn evaluate(width: usize, batch: &mut PairBatch, law: &ContactLaw) {
+    assert!(width <= vector_width(), "{width} lanes are not available");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if width == 8 {
+            // SAFETY: the CPU supports AVX-512F (`vector_width` checked it).
+            unsafe { evaluate_avx512(batch, law) };
+            return;
+        }
+        if width == 4 {
+            // SAFETY: the CPU supports AVX2 (`vector_width` checked it).
+            unsafe { evaluate_avx2(batch, law) };
+            return;
+        }
+    }
+    evaluate_lanes(batch, law);
+}
+
+/// Lanes of `f64` the batch kernel uses on this machine: 8 (AVX-512F), 4
+/// (AVX2) or 2 (SSE2, and other architectures' defaults). The results do
+/// not depend on it. `COLONY_VECTOR_WIDTH=2|4|8` lowers it, for tests.
+pub fn vector_width() -> usize {
+    static WIDTH: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *WIDTH.get_or_init(|| {
+        let mut width = 2;
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                width = 4;
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                width = 8;
+            }
+        }
+        match std::env::var("COLONY_VECTOR_WIDTH")
+            .ok()
+            .and_then(|s| s.parse().ok())
+        {
+            Some(w @ (2 | 4 | 8)) => width.min(w),
+            _ => width,
+        }
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn evaluate_avx512(batch: &mut PairBatch, law: &ContactLaw) {
+    evaluate_lanes(batch, law);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn evaluate_avx2(batch: &mut PairBatch, law: &ContactLaw) {
+    evaluate_lanes(batch, law);
+}
+
+/// `x` clamped to `[-h, h]`, as [`crate::geometry`]'s `clamp_sym`.
+#[inline(always)]
+fn clamp_sym(x: f64, h: f64) -> f64 {
+    if x > h {
+        h
+    } else if x < -h {
+        -h
+    } else {
+        x
+    }
+}
+
+/// [`crate::mechanics`]'s `near_parallel_point` for one lane: rod `a`
+/// (centre `ac`, axis `au`, half-length `ah`) against rod `b`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn near_parallel_point(
+    (acx, acy, aux, auy, ah): (f64, f64, f64, f64, f64),
+    (bcx, bcy, bux, buy, bh): (f64, f64, f64, f64, f64),
+    s: f64,
+    sin: f64,
+    window: f64,
+) -> f64 {
+    let s0 = aux * (bcx - acx) + auy * (bcy - acy);
+    let half = bh * (aux * bux + auy * buy).abs();
+    let lo = (-ah).max(s0 - half);
+    let hi = ah.min(s0 + half);
+    let overlap = hi - lo;
+    let x = overlap * sin;
+    let keep = overlap <= 0.0 || x >= window || window <= 0.0;
+    let x = x / window;
+    let w = (1.0 - x) * (1.0 - x) * (1.0 + 2.0 * x);
+    let moved = s + w * (0.5 * (lo + hi) - s);
+    if keep { s } else { moved }
+}
+
+/// The branch-free contact law over all [`BATCH`] lanes. Inlined into the
+/// `target_feature` wrappers, so each is compiled for its vector width.
+#[inline(always)]
+fn evaluate_lanes(batch: &mut PairBatch, law: &ContactLaw) {
+    let d = law.width;
+    let prefactor = law.prefactor;
+    let window_per_overlap = law.parallel_window;
+    let (a, b) = (&batch.a, &batch.b);
+    for p in 0..BATCH {
+        let (acx, acy, aux, auy, ah) = (a.cx[p], a.cy[p], a.ux[p], a.uy[p], a.h[p]);
+        let (bcx, bcy, bux, buy, bh) = (b.cx[p], b.cy[p], b.ux[p], b.uy[p], b.h[p]);
+        // The early rejections of `contact`, as a mask.
+        let reach = ah + bh + d;
+        let (sx, sy) = (acx - bcx, acy - bcy);
+        let near = sx * sx + sy * sy < reach * reach;
+        let sin = (aux * buy - auy * bux).abs();
+        let separated = (aux * sy - auy * sx).abs() - bh * sin >= d
+            || (bux * sy - buy * sx).abs() - ah * sin >= d;
+        // closest_points_segments, non-parallel branch (r = sep).
+        let cos = aux * bux + auy * buy;
+        let c = aux * sx + auy * sy;
+        let f = bux * sx + buy * sy;
+        let cross = aux * buy - auy * bux;
+        let parallel = cross.abs() < PARALLEL_EPS;
+        let s = clamp_sym((bux * sy - buy * sx) / cross, ah);
+        let t_free = f + s * cos;
+        let t = clamp_sym(t_free, bh);
+        let s = if t == t_free {
+            s
+        } else {
+            clamp_sym(t * cos - c, ah)
+        };
+        let (pax, pay) = (acx + s * aux, acy + s * auy);
+        let (pbx, pby) = (bcx + t * bux, bcy + t * buy);
+        let (gx, gy) = (pax - pbx, pay - pby);
+        let dist2 = gx * gx + gy * gy;
+        let touching = dist2 < d * d;
+        let dist = dist2.sqrt();
+        // Not crossing (and not NaN): the normal is the gap's direction.
+        let apart_axes = dist > CROSSING_EPS * d;
+        let (nx, ny) = (gx / dist, gy / dist);
+        let overlap = d - dist;
+        let magnitude = prefactor * overlap * overlap.sqrt();
+        let window = window_per_overlap * overlap;
+        let rod_a = (acx, acy, aux, auy, ah);
+        let rod_b = (bcx, bcy, bux, buy, bh);
+        let s_a = near_parallel_point(rod_a, rod_b, s, sin, window);
+        let s_b = near_parallel_point(rod_b, rod_a, t, sin, window);
+        let exact = s_a == s && s_b == t;
+        let mx = 0.5 * ((acx + s_a * aux) + (bcx + s_b * bux));
+        let my = 0.5 * ((acy + s_a * auy) + (bcy + s_b * buy));
+        let half = 0.5 * dist;
+        let (hx, hy) = (half * nx, half * ny);
+        let (px, py) = if exact {
+            (pax, pay)
+        } else {
+            (mx + hx, my + hy)
+        };
+        let (qx, qy) = if exact {
+            (pbx, pby)
+        } else {
+            (mx - hx, my - hy)
+        };
+        let (fx, fy) = (magnitude * nx, magnitude * ny);
+        batch.fx[p] = fx;
+        batch.fy[p] = fy;
+        batch.torque_a[p] = (px - acx) * fy - (py - acy) * fx;
+        batch.torque_b[p] = (qx - bcx) * -fy - (qy - bcy) * -fx;
+        batch.overlap[p] = overlap;
+        let candidate = near && !separated;
+        batch.outcome[p] = if candidate && (parallel || !apart_axes) {
+            Outcome::Scalar
+        } else if candidate && touching {
+            Outcome::Touch
+        } else {
+            Outcome::Apart
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_pcg::Pcg64Mcg;
+
+    fn random_rod(rng: &mut Pcg64Mcg) -> Rod {
+        let c = DVec2::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0));
+        // Some exactly parallel and some point-like rods among the rest.
+        let theta = match rng.random_range(0..6) {
+            0 => 0.0,
+            1 => std::f64::consts::PI,
+            _ => rng.random_range(-3.2..3.2),
+        };
+        let l = if rng.random_range(0..8) == 0 {
+            0.7
+        } else {
+            rng.random_range(1.0..5.0)
+        };
+        Rod::new(c, theta, l, 1.0)
+    }
+
+    /// Every lane equals the scalar law bit for bit, for random pairs that
+    /// include parallel, crossing, point-like and distant ones, at every
+    /// vector width the machine has.
+    #[test]
+    fn batch_equals_the_scalar_contact_bit_for_bit() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let widths: Vec<usize> = [2, 4, 8]
+            .into_iter()
+            .filter(|&w| w <= vector_width())
+            .collect();
+        let mut rng = Pcg64Mcg::seed_from_u64(7);
+        let mut batch = PairBatch::default();
+        let (mut touching, mut total, mut scalar) = (0, 0, 0);
+        for round in 0..600 {
+            let n = if round % 5 == 0 { 17 } else { BATCH };
+            let mut rods = Vec::new();
+            for p in 0..n {
+                let a = random_rod(&mut rng);
+                let mut b = random_rod(&mut rng);
+                if p % 9 == 0 {
+                    // Crossing axes: b's centre on a's axis.
+                    b.c = a.c + 0.3 * a.h * a.u;
+                }
+                rods.extend([a, b]);
+            }
+            for p in 0..n as u32 {
+                batch.push(&rods, 2 * p, 2 * p + 1);
+            }
+            let width = widths[round % widths.len()];
+            batch.evaluate_with(width, &law);
+            let got: Vec<PairContact> = (0..batch.len())
+                .filter_map(|p| batch.contact(p, &rods, &law))
+                .collect();
+            scalar += batch.outcome[..n]
+                .iter()
+                .filter(|&&o| o == Outcome::Scalar)
+                .count();
+            batch.clear();
+            let want: Vec<PairContact> = (0..n as u32)
+                .filter_map(|p| {
+                    let (a, b) = (&rods[2 * p as usize], &rods[2 * p as usize + 1]);
+                    contact(a, b, &law)
+                        .map(|c| PairContact::from_contact(2 * p, 2 * p + 1, a, b, c))
+                })
+                .collect();
+            assert_eq!(got.len(), want.len(), "round {round}, {width} lanes");
+            for (g, w) in got.iter().zip(&want) {
+                let bits = |c: &PairContact| {
+                    [
+                        c.force.x,
+                        c.force.y,
+                        c.torque_first,
+                        c.torque_second,
+                        c.overlap,
+                    ]
+                    .map(f64::to_bits)
+                };
+                assert_eq!((g.first, g.second), (w.first, w.second));
+                assert_eq!(bits(g), bits(w), "{width} lanes: {g:?} against {w:?}");
+            }
+            touching += want.len();
+            total += n;
+        }
+        // The test means something only if many pairs touch.
+        assert!(touching > total / 5, "{touching} of {total}");
+        // ... and some of them take the scalar law's other formulas.
+        assert!(scalar > total / 100, "{scalar} of {total}");
+    }
+}
