@@ -27,7 +27,7 @@ use crate::measure::{
 };
 use crate::mechanics::ContactLaw;
 use crate::neighbours::CellState;
-use crate::periphery::{alpha_boundary, rod_tips};
+use crate::periphery::{alpha_boundary_of, rod_tips};
 use crate::run::RunError;
 use crate::scenario::{ScenarioSettings, ron_options};
 use bevy_ecs::entity::Entity;
@@ -217,7 +217,7 @@ fn read_frame(
     let pairs = contacts(&frame.grid, &law).pairs;
     let sr = local_mean(&cell_radial_order(&s.pos, &s.theta, shape.centre), &pairs);
     let tips = rod_tips(&s.pos, &s.theta, &s.len);
-    let boundary = alpha_boundary(&tips, r_alpha * d);
+    let boundary = alpha_boundary_of(tips, r_alpha * d);
     let dist = boundary_distances(s, &boundary, d);
     let mut cells = HashMap::with_capacity(ids.len());
     for (k, &id) in ids.iter().enumerate() {

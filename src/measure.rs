@@ -24,7 +24,7 @@ use crate::neighbours::{CellState, NeighbourGrid};
 use crate::nematic::nematic_field;
 use crate::output::{FrameRecord, Value};
 use crate::params::{Physics, Populations};
-use crate::periphery::{Boundary, alpha_boundary, rod_tips};
+use crate::periphery::{Boundary, alpha_boundary_of, rod_tips};
 use bevy_app::App;
 use bevy_ecs::prelude::*;
 use glam::DVec2;
@@ -613,7 +613,7 @@ impl FrameBoundary {
         let key = (frame, r_alpha);
         if self.cached.as_ref().map(|c| c.0) != Some(key) {
             let tips = rod_tips(&cells.pos, &cells.theta, &cells.len);
-            self.cached = Some((key, alpha_boundary(&tips, r_alpha)));
+            self.cached = Some((key, alpha_boundary_of(tips, r_alpha)));
         }
         &self.cached.as_ref().expect("just computed").1
     }

@@ -255,8 +255,12 @@ struct ChunkScratch {
     remote: Vec<(u32, DVec2, f64)>,
     /// Largest overlap in the chunk's pairs.
     max_overlap: f64,
-    /// Pairs waiting to be evaluated.
-    batch: Box<PairBatch>,
+}
+
+thread_local! {
+    /// Each thread's batch of pairs waiting to be evaluated (one per
+    /// thread, not per chunk: 8 KB each).
+    static BATCH: std::cell::RefCell<PairBatch> = std::cell::RefCell::new(PairBatch::default());
 }
 
 /// Rods per task of the force kernel. Fixed, so that the work of every
@@ -343,7 +347,6 @@ fn chunk_contacts(
         near,
         remote,
         max_overlap,
-        batch,
     } = scratch;
     remote.clear();
     *max_overlap = 0.0;
@@ -354,15 +357,18 @@ fn chunk_contacts(
         remote,
         max_overlap: 0.0,
     };
-    for k in base..end {
-        for &m in partners.of(k, near) {
-            batch.push(rods, k as u32, m);
-            if batch.is_full() {
-                sink.add(batch, rods, law);
+    BATCH.with_borrow_mut(|batch| {
+        batch.clear();
+        for k in base..end {
+            for &m in partners.of(k, near) {
+                batch.push(rods, k as u32, m);
+                if batch.is_full() {
+                    sink.add(batch, rods, law);
+                }
             }
         }
-    }
-    sink.add(batch, rods, law);
+        sink.add(batch, rods, law);
+    });
     *max_overlap = sink.max_overlap;
 }
 

@@ -28,12 +28,23 @@ pub struct NeighbourList {
     pub skin: f64,
     /// Rebuilds so far.
     pub rebuilds: u64,
-    grid: NeighbourGrid,
+    /// Packed index of each rod in the list's (the grid's sorted) order.
+    source: Vec<u32>,
+    /// The cells at the last rebuild, and their positions, angles and
+    /// lengths: moves are measured from these.
     entities: Vec<Entity>,
-    reference: CellState,
+    reference: Reference,
     start: Vec<u32>,
     partners: Vec<u32>,
     rods: Vec<Rod>,
+}
+
+/// The geometry of the cells at the last rebuild.
+#[derive(Debug, Clone, Default)]
+struct Reference {
+    pos: Vec<glam::DVec2>,
+    theta: Vec<f64>,
+    len: Vec<f64>,
 }
 
 impl Default for NeighbourList {
@@ -48,9 +59,9 @@ impl NeighbourList {
         Self {
             skin,
             rebuilds: 0,
-            grid: NeighbourGrid::default(),
+            source: Vec::new(),
             entities: Vec::new(),
-            reference: CellState::default(),
+            reference: Reference::default(),
             start: Vec::new(),
             partners: Vec::new(),
             rods: Vec::new(),
@@ -66,7 +77,7 @@ impl NeighbourList {
     /// non-finite value, else whether the list is still valid for it.
     fn check(&self, state: &CellState, width: f64, pool: Option<&TaskPool>) -> Result<bool, usize> {
         let n = state.len();
-        let same_cells = self.entities == state.entity && self.reference.len() == n;
+        let same_cells = self.entities == state.entity && self.reference.pos.len() == n;
         let limit = 0.5 * self.skin * width;
         let r = &self.reference;
         let starts = (0..n).step_by(PASS_CHUNK);
@@ -107,12 +118,17 @@ impl NeighbourList {
         pool: Option<&TaskPool>,
     ) -> Result<(), GridError> {
         let margin = self.skin * width;
-        self.grid.rebuild_with_margin(state, width, margin)?;
+        // The grid lives only for the rebuild: between rebuilds the list
+        // needs its sorted order (`source`) and nothing else of it.
+        let mut grid = NeighbourGrid::default();
+        grid.rebuild_with_margin(state, width, margin)?;
         self.entities.clone_from(&state.entity);
-        self.reference.clone_from(state);
+        self.reference.pos.clone_from(&state.pos);
+        self.reference.theta.clone_from(&state.theta);
+        self.reference.len.clone_from(&state.len);
         let reach = width + margin;
-        let n = self.grid.rods.len();
-        let grid = &self.grid;
+        let n = grid.rods.len();
+        let grid = &grid;
         let starts = (0..n).step_by(KERNEL_CHUNK);
         let parts = map_items(pool_for(pool, n), starts, |lo| {
             let (mut counts, mut partners, mut near) = (Vec::new(), Vec::new(), Vec::new());
@@ -143,6 +159,7 @@ impl NeighbourList {
             }
         }
         self.start.push(self.partners.len() as u32);
+        self.source.clone_from(&grid.source);
         self.rebuilds += 1;
         Ok(())
     }
@@ -168,7 +185,7 @@ impl NeighbourList {
         let n = state.len();
         self.rods
             .resize(n, Rod::new(glam::DVec2::ZERO, 0.0, width, width));
-        let source = &self.grid.source;
+        let source = &self.source;
         let items = self
             .rods
             .chunks_mut(PASS_CHUNK)
@@ -202,13 +219,7 @@ impl NeighbourList {
 
     /// Contact forces of the state of the last [`Self::update`] into `out`.
     pub fn evaluate(&self, law: &ContactLaw, pool: Option<&TaskPool>, out: &mut ContactForces) {
-        out.compute_with(
-            &self.rods,
-            &self.grid.source,
-            self.partners_list(),
-            law,
-            pool,
-        );
+        out.compute_with(&self.rods, &self.source, self.partners_list(), law, pool);
     }
 
     fn partners_list(&self) -> Partners<'_> {
@@ -227,7 +238,7 @@ impl NeighbourList {
         f: impl FnMut(usize, usize, Contact),
     ) -> Result<(), GridError> {
         self.update(state, law.width)?;
-        for_each_contact_in(&self.rods, &self.grid.source, self.partners_list(), law, f);
+        for_each_contact_in(&self.rods, &self.source, self.partners_list(), law, f);
         Ok(())
     }
 }

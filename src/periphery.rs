@@ -83,20 +83,20 @@ pub fn rod_tips(pos: &[DVec2], theta: &[f64], len: &[f64]) -> Vec<DVec2> {
     tips
 }
 
-fn find(parent: &mut [usize], mut i: usize) -> usize {
-    while parent[i] != i {
-        parent[i] = parent[parent[i]];
-        i = parent[i];
+fn find(parent: &mut [u32], mut i: usize) -> usize {
+    while parent[i] as usize != i {
+        parent[i] = parent[parent[i] as usize];
+        i = parent[i] as usize;
     }
     i
 }
 
-fn union(parent: &mut [usize], a: usize, b: usize) {
+fn union(parent: &mut [u32], a: usize, b: usize) {
     let (ra, rb) = (find(parent, a), find(parent, b));
     if ra != rb {
         // The smaller root wins, so the result does not depend on the order of unions.
         let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
-        parent[hi] = lo;
+        parent[hi] = lo as u32;
     }
 }
 
@@ -115,47 +115,60 @@ fn circumradius(a: DVec2, b: DVec2, c: DVec2) -> f64 {
 /// limit `r_alpha`. With fewer than three points, or when no triangle is
 /// kept, every point is a boundary vertex.
 pub fn alpha_boundary(points: &[DVec2], r_alpha: f64) -> Boundary {
-    let all = |points: &[DVec2], pieces| Boundary {
-        vertices: points.to_vec(),
+    alpha_boundary_of(points.to_vec(), r_alpha)
+}
+
+/// [`alpha_boundary`] of points it may reuse the memory of (a colony's
+/// tips are the largest array of the measurement: 3.2 MB at 10⁵ cells).
+pub fn alpha_boundary_of(points: Vec<DVec2>, r_alpha: f64) -> Boundary {
+    let all = |points: Vec<DVec2>, pieces| Boundary {
+        tree: build_tree(&points),
+        vertices: points,
         pieces,
         holes: 0,
-        tree: build_tree(points),
     };
     if points.len() < 3 {
-        return all(points, usize::from(!points.is_empty()));
+        let pieces = usize::from(!points.is_empty());
+        return all(points, pieces);
     }
-    let pts: Vec<Point> = points.iter().map(|p| Point { x: p.x, y: p.y }).collect();
+    // The same memory, as delaunator's points (an in-place collect).
+    let pts: Vec<Point> = points
+        .into_iter()
+        .map(|p| Point { x: p.x, y: p.y })
+        .collect();
+    let point = |i: usize| DVec2::new(pts[i].x, pts[i].y);
     let tri = triangulate(&pts);
     let n_tri = tri.triangles.len() / 3;
-    let corner = |e: usize| points[tri.triangles[e]];
+    let corner = |e: usize| point(tri.triangles[e]);
     let kept: Vec<bool> = (0..n_tri)
         .map(|t| circumradius(corner(3 * t), corner(3 * t + 1), corner(3 * t + 2)) < r_alpha)
         .collect();
     if !kept.iter().any(|&k| k) {
-        return all(points, 0);
+        return all(pts.iter().map(|p| DVec2::new(p.x, p.y)).collect(), 0);
     }
-    // Pieces: kept triangles joined across shared edges.
-    let mut piece: Vec<usize> = (0..n_tri).collect();
+    // Pieces: kept triangles joined across shared edges (u32 indices: a
+    // triangulation has fewer than 2 n triangles).
+    let mut piece: Vec<u32> = (0..n_tri as u32).collect();
     for e in 0..tri.halfedges.len() {
         let o = tri.halfedges[e];
         if o != EMPTY && kept[e / 3] && kept[o / 3] {
             union(&mut piece, e / 3, o / 3);
         }
     }
-    let mut area = vec![0.0; n_tri];
+    // Area of each piece, by its root.
+    let mut area = std::collections::BTreeMap::<usize, f64>::new();
     for t in (0..n_tri).filter(|&t| kept[t]) {
         let r = find(&mut piece, t);
-        area[r] += 0.5
+        *area.entry(r).or_default() += 0.5
             * (corner(3 * t + 1) - corner(3 * t))
                 .perp_dot(corner(3 * t + 2) - corner(3 * t))
                 .abs();
     }
-    let roots: Vec<usize> = (0..n_tri).filter(|&t| kept[t] && piece[t] == t).collect();
     // Largest by area; ties go to the lowest root, so the choice is deterministic.
-    let largest = roots
+    let largest = area
         .iter()
-        .copied()
-        .max_by(|&a, &b| area[a].total_cmp(&area[b]).then(b.cmp(&a)))
+        .max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(a.0)))
+        .map(|(&root, _)| root)
         .expect("a kept triangle");
     // Boundary edges of the largest piece.
     let mut edges = Vec::new();
@@ -169,8 +182,9 @@ pub fn alpha_boundary(points: &[DVec2], r_alpha: f64) -> Boundary {
             edges.push((tri.triangles[e], tri.triangles[next_halfedge(e)]));
         }
     }
+    drop((kept, piece));
     // Connected sets of boundary edges; the outer one holds the leftmost vertex.
-    let mut joined: Vec<usize> = (0..points.len()).collect();
+    let mut joined: Vec<u32> = (0..pts.len() as u32).collect();
     for &(a, b) in &edges {
         union(&mut joined, a, b);
     }
@@ -178,14 +192,14 @@ pub fn alpha_boundary(points: &[DVec2], r_alpha: f64) -> Boundary {
         .iter()
         .map(|e| e.0)
         .min_by(|&a, &b| {
-            (points[a].x, points[a].y)
-                .partial_cmp(&(points[b].x, points[b].y))
+            (pts[a].x, pts[a].y)
+                .partial_cmp(&(pts[b].x, pts[b].y))
                 .unwrap_or(std::cmp::Ordering::Equal)
                 .then(a.cmp(&b))
         })
         .expect("a piece has boundary edges");
     let outer = find(&mut joined, leftmost);
-    let mut on_boundary = vec![false; points.len()];
+    let mut on_boundary = vec![false; pts.len()];
     let mut loops = std::collections::BTreeSet::new();
     for &(a, b) in &edges {
         let r = find(&mut joined, a);
@@ -195,14 +209,14 @@ pub fn alpha_boundary(points: &[DVec2], r_alpha: f64) -> Boundary {
             on_boundary[b] = true;
         }
     }
-    let vertices: Vec<DVec2> = (0..points.len())
+    let vertices: Vec<DVec2> = (0..pts.len())
         .filter(|&i| on_boundary[i])
-        .map(|i| points[i])
+        .map(point)
         .collect();
     Boundary {
         tree: build_tree(&vertices),
         vertices,
-        pieces: roots.len(),
+        pieces: area.len(),
         holes: loops.len() - 1,
     }
 }
