@@ -18,7 +18,7 @@
 //! crossing axes (`δ ≤` [`CROSSING_EPS`]` d`), are rare; such a pair is
 //! marked and evaluated by [`contact`] itself.
 
-use crate::geometry::PARALLEL_EPS;
+use crate::geometry::{PARALLEL_EPS, closest_points_segments};
 use crate::mechanics::{CROSSING_EPS, Contact, ContactLaw, contact};
 use crate::neighbours::Rod;
 use glam::DVec2;
@@ -184,8 +184,45 @@ impl PairBatch {
 
     fn evaluate_with(&mut self, width: usize, law: &ContactLaw) {
         if self.len > 0 {
-            evaluate(width, self, law);
+            evaluate(width, self, Job::Contacts(law));
         }
+    }
+
+    /// For each pair in the batch, whether the axes are closer than
+    /// `limit`, exactly as [`closest_points_segments`] measures them (the
+    /// neighbour list's criterion); then [`PairBatch::is_within`] reads the
+    /// answers. `rods` is the slice the pairs were pushed from.
+    #[inline]
+    pub fn within(&mut self, rods: &[Rod], limit: f64) {
+        self.within_with(vector_width(), rods, limit);
+    }
+
+    fn within_with(&mut self, width: usize, rods: &[Rod], limit: f64) {
+        if self.len == 0 {
+            return;
+        }
+        evaluate(width, self, Job::Within(limit));
+        for p in 0..self.len {
+            if self.outcome[p] == Outcome::Scalar {
+                let (a, b) = (
+                    &rods[self.first[p] as usize],
+                    &rods[self.second[p] as usize],
+                );
+                let cp = closest_points_segments(a.c, a.u, a.h, b.c, b.u, b.h);
+                self.outcome[p] = if (cp.on_a - cp.on_b).length_squared() < limit * limit {
+                    Outcome::Touch
+                } else {
+                    Outcome::Apart
+                };
+            }
+        }
+    }
+
+    /// After [`PairBatch::within`]: whether pair `p`'s axes are closer than
+    /// the limit.
+    #[inline(always)]
+    pub fn is_within(&self, p: usize) -> bool {
+        self.outcome[p] == Outcome::Touch
     }
 
     /// The contact of evaluated pair `p`, `None` when its rods do not touch.
@@ -222,22 +259,39 @@ impl PairBatch {
 
 /// Evaluates every lane, compiled for `width` lanes (at most
 /// [`vector_width`]).
-fn evaluate(width: usize, batch: &mut PairBatch, law: &ContactLaw) {
+fn evaluate(width: usize, batch: &mut PairBatch, job: Job) {
     assert!(width <= vector_width(), "{width} lanes are not available");
     #[cfg(target_arch = "x86_64")]
     {
         if width == 8 {
             // SAFETY: the CPU supports AVX-512F (`vector_width` checked it).
-            unsafe { evaluate_avx512(batch, law) };
+            unsafe { evaluate_avx512(batch, job) };
             return;
         }
         if width == 4 {
             // SAFETY: the CPU supports AVX2 (`vector_width` checked it).
-            unsafe { evaluate_avx2(batch, law) };
+            unsafe { evaluate_avx2(batch, job) };
             return;
         }
     }
-    evaluate_lanes(batch, law);
+    run_lanes(batch, job);
+}
+
+/// What the lanes compute.
+#[derive(Clone, Copy)]
+enum Job<'a> {
+    /// The contact law.
+    Contacts(&'a ContactLaw),
+    /// Whether the axes are closer than this distance.
+    Within(f64),
+}
+
+#[inline(always)]
+fn run_lanes(batch: &mut PairBatch, job: Job) {
+    match job {
+        Job::Contacts(law) => evaluate_lanes(batch, law),
+        Job::Within(limit) => within_lanes(batch, limit),
+    }
 }
 
 /// Lanes of `f64` the batch kernel uses on this machine: 8 (AVX-512F), 4
@@ -268,14 +322,14 @@ pub fn vector_width() -> usize {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn evaluate_avx512(batch: &mut PairBatch, law: &ContactLaw) {
-    evaluate_lanes(batch, law);
+unsafe fn evaluate_avx512(batch: &mut PairBatch, job: Job) {
+    run_lanes(batch, job);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn evaluate_avx2(batch: &mut PairBatch, law: &ContactLaw) {
-    evaluate_lanes(batch, law);
+unsafe fn evaluate_avx2(batch: &mut PairBatch, job: Job) {
+    run_lanes(batch, job);
 }
 
 /// `x` clamped to `[-h, h]`, as [`crate::geometry`]'s `clamp_sym`.
@@ -314,6 +368,74 @@ fn near_parallel_point(
     if keep { s } else { moved }
 }
 
+/// One lane's closest points, as [`closest_points_segments`] computes
+/// them for non-parallel axes.
+struct Closest {
+    /// Position of the closest point along `a`'s axis.
+    s: f64,
+    /// The same along `b`'s.
+    t: f64,
+    /// Parallel axes: [`closest_points_segments`] takes another formula.
+    parallel: bool,
+    pa: (f64, f64),
+    pb: (f64, f64),
+    gap: (f64, f64),
+    dist2: f64,
+}
+
+#[inline(always)]
+fn closest(
+    (acx, acy, aux, auy, ah): (f64, f64, f64, f64, f64),
+    (bcx, bcy, bux, buy, bh): (f64, f64, f64, f64, f64),
+) -> Closest {
+    let (sx, sy) = (acx - bcx, acy - bcy);
+    let cos = aux * bux + auy * buy;
+    let c = aux * sx + auy * sy;
+    let f = bux * sx + buy * sy;
+    let cross = aux * buy - auy * bux;
+    let parallel = cross.abs() < PARALLEL_EPS;
+    let s = clamp_sym((bux * sy - buy * sx) / cross, ah);
+    let t_free = f + s * cos;
+    let t = clamp_sym(t_free, bh);
+    let s = if t == t_free {
+        s
+    } else {
+        clamp_sym(t * cos - c, ah)
+    };
+    let (pax, pay) = (acx + s * aux, acy + s * auy);
+    let (pbx, pby) = (bcx + t * bux, bcy + t * buy);
+    let (gx, gy) = (pax - pbx, pay - pby);
+    Closest {
+        s,
+        t,
+        parallel,
+        pa: (pax, pay),
+        pb: (pbx, pby),
+        gap: (gx, gy),
+        dist2: gx * gx + gy * gy,
+    }
+}
+
+/// Whether each lane's axes are closer than `limit`; parallel lanes are
+/// left to the scalar [`closest_points_segments`].
+#[inline(always)]
+fn within_lanes(batch: &mut PairBatch, limit: f64) {
+    let limit2 = limit * limit;
+    let (a, b) = (&batch.a, &batch.b);
+    for p in 0..BATCH {
+        let rod_a = (a.cx[p], a.cy[p], a.ux[p], a.uy[p], a.h[p]);
+        let rod_b = (b.cx[p], b.cy[p], b.ux[p], b.uy[p], b.h[p]);
+        let cp = closest(rod_a, rod_b);
+        batch.outcome[p] = if cp.parallel {
+            Outcome::Scalar
+        } else if cp.dist2 < limit2 {
+            Outcome::Touch
+        } else {
+            Outcome::Apart
+        };
+    }
+}
+
 /// The branch-free contact law over all [`BATCH`] lanes. Inlined into the
 /// `target_feature` wrappers, so each is compiled for its vector width.
 #[inline(always)]
@@ -332,24 +454,17 @@ fn evaluate_lanes(batch: &mut PairBatch, law: &ContactLaw) {
         let sin = (aux * buy - auy * bux).abs();
         let separated = (aux * sy - auy * sx).abs() - bh * sin >= d
             || (bux * sy - buy * sx).abs() - ah * sin >= d;
-        // closest_points_segments, non-parallel branch (r = sep).
-        let cos = aux * bux + auy * buy;
-        let c = aux * sx + auy * sy;
-        let f = bux * sx + buy * sy;
-        let cross = aux * buy - auy * bux;
-        let parallel = cross.abs() < PARALLEL_EPS;
-        let s = clamp_sym((bux * sy - buy * sx) / cross, ah);
-        let t_free = f + s * cos;
-        let t = clamp_sym(t_free, bh);
-        let s = if t == t_free {
-            s
-        } else {
-            clamp_sym(t * cos - c, ah)
-        };
-        let (pax, pay) = (acx + s * aux, acy + s * auy);
-        let (pbx, pby) = (bcx + t * bux, bcy + t * buy);
-        let (gx, gy) = (pax - pbx, pay - pby);
-        let dist2 = gx * gx + gy * gy;
+        let rod_a = (acx, acy, aux, auy, ah);
+        let rod_b = (bcx, bcy, bux, buy, bh);
+        let Closest {
+            s,
+            t,
+            parallel,
+            pa: (pax, pay),
+            pb: (pbx, pby),
+            gap: (gx, gy),
+            dist2,
+        } = closest(rod_a, rod_b);
         let touching = dist2 < d * d;
         let dist = dist2.sqrt();
         // Not crossing (and not NaN): the normal is the gap's direction.
@@ -358,8 +473,6 @@ fn evaluate_lanes(batch: &mut PairBatch, law: &ContactLaw) {
         let overlap = d - dist;
         let magnitude = prefactor * overlap * overlap.sqrt();
         let window = window_per_overlap * overlap;
-        let rod_a = (acx, acy, aux, auy, ah);
-        let rod_b = (bcx, bcy, bux, buy, bh);
         let s_a = near_parallel_point(rod_a, rod_b, s, sin, window);
         let s_b = near_parallel_point(rod_b, rod_a, t, sin, window);
         let exact = s_a == s && s_b == t;
@@ -414,6 +527,37 @@ mod tests {
             rng.random_range(1.0..5.0)
         };
         Rod::new(c, theta, l, 1.0)
+    }
+
+    /// The list's criterion, lane by lane, equals the scalar closest points.
+    #[test]
+    fn within_equals_the_scalar_closest_points() {
+        let mut rng = Pcg64Mcg::seed_from_u64(11);
+        let mut batch = PairBatch::default();
+        let (mut inside, mut total) = (0, 0);
+        for round in 0..300 {
+            let width = [2, 4, 8]
+                .into_iter()
+                .filter(|&w| w <= vector_width())
+                .nth(round % 3)
+                .unwrap_or(2);
+            let rods: Vec<Rod> = (0..2 * BATCH).map(|_| random_rod(&mut rng)).collect();
+            for p in 0..BATCH as u32 {
+                batch.push(&rods, 2 * p, 2 * p + 1);
+            }
+            let limit = 1.2;
+            batch.within_with(width, &rods, limit);
+            for p in 0..BATCH {
+                let (a, b) = (&rods[2 * p], &rods[2 * p + 1]);
+                let cp = closest_points_segments(a.c, a.u, a.h, b.c, b.u, b.h);
+                let want = (cp.on_a - cp.on_b).length_squared() < limit * limit;
+                assert_eq!(batch.is_within(p), want, "{width} lanes: {a:?} {b:?}");
+                inside += usize::from(want);
+                total += 1;
+            }
+            batch.clear();
+        }
+        assert!(inside > total / 5 && inside < total, "{inside} of {total}");
     }
 
     /// Every lane equals the scalar law bit for bit, for random pairs that

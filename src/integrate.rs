@@ -9,6 +9,7 @@
 use crate::mechanics::{ContactForces, ContactLaw};
 use crate::neighbour_list::NeighbourList;
 use crate::neighbours::CellState;
+use crate::parallel::{PASS_CHUNK, map_items};
 use crate::params::Physics;
 use bevy_ecs::prelude::*;
 use bevy_tasks::TaskPool;
@@ -499,59 +500,86 @@ impl RkcStages {
             })
             .collect();
         let a = |j: usize| 1.0 - b[j] * t[j];
-        let n = self.y0.len();
+        let RkcStages {
+            y0,
+            f0,
+            prev,
+            prev2,
+            stage_slopes,
+        } = self;
+        let n = y0.len();
+        let pool = crate::mechanics::pool_for(dynamics.pool, n);
         // Y1 = Y0 + μ̃1 h F0 (lengths follow at their own linear rate).
         let mu1 = b[1] * w1;
-        self.prev2.clone_from(&self.y0);
-        self.prev.clone_from(&self.y0);
-        for i in 0..n {
-            self.prev.pos[i] += mu1 * h * self.f0[i].0;
-            self.prev.theta[i] += mu1 * h * self.f0[i].1;
-            self.prev.len[i] += mu1 * h * self.y0.rate[i];
+        prev2.clone_from(y0);
+        prev.clone_from(y0);
+        for (i, &(v, w)) in f0.iter().enumerate() {
+            prev.pos[i] += mu1 * h * v;
+            prev.theta[i] += mu1 * h * w;
+            prev.len[i] += mu1 * h * y0.rate[i];
         }
         for j in 2..=s {
             let mu = 2.0 * b[j] * w0 / b[j - 1];
             let nu = -b[j] / b[j - 2];
             let mu_t = 2.0 * b[j] * w1 / b[j - 1];
             let gamma_t = -a(j - 1) * mu_t;
-            let forces = dynamics.forces_at(&self.prev)?;
-            slopes(&self.prev, forces, friction, &mut self.stage_slopes);
+            let forces = dynamics.forces_at(prev)?;
+            slopes(prev, forces, friction, stage_slopes);
             let c0 = 1.0 - mu - nu;
-            for (i, &(fv, fw)) in self.stage_slopes.iter().enumerate() {
-                let (gv, gw) = self.f0[i];
-                let y0 = &self.y0;
-                let next_pos = c0 * y0.pos[i]
-                    + mu * self.prev.pos[i]
-                    + nu * self.prev2.pos[i]
-                    + mu_t * h * fv
-                    + gamma_t * h * gv;
-                let next_theta = c0 * y0.theta[i]
-                    + mu * self.prev.theta[i]
-                    + nu * self.prev2.theta[i]
-                    + mu_t * h * fw
-                    + gamma_t * h * gw;
-                let next_len = c0 * y0.len[i]
-                    + mu * self.prev.len[i]
-                    + nu * self.prev2.len[i]
-                    + (mu_t + gamma_t) * h * y0.rate[i];
-                // Shift: prev2 <- prev, prev <- next.
-                self.prev2.pos[i] = self.prev.pos[i];
-                self.prev2.theta[i] = self.prev.theta[i];
-                self.prev2.len[i] = self.prev.len[i];
-                self.prev.pos[i] = next_pos;
-                self.prev.theta[i] = next_theta;
-                self.prev.len[i] = next_len;
-            }
+            // Cell by cell, in fixed chunks on the pool: the same
+            // arithmetic for any number of threads.
+            let items = prev
+                .pos
+                .chunks_mut(PASS_CHUNK)
+                .zip(prev.theta.chunks_mut(PASS_CHUNK))
+                .zip(prev.len.chunks_mut(PASS_CHUNK))
+                .zip(prev2.pos.chunks_mut(PASS_CHUNK))
+                .zip(prev2.theta.chunks_mut(PASS_CHUNK))
+                .zip(prev2.len.chunks_mut(PASS_CHUNK))
+                .enumerate();
+            let (y0, f0, stage_slopes) = (&*y0, &*f0, &*stage_slopes);
+            map_items(
+                pool,
+                items,
+                |(c, (((((pos, theta), len), pos2), theta2), len2))| {
+                    for k in 0..pos.len() {
+                        let i = c * PASS_CHUNK + k;
+                        let (fv, fw) = stage_slopes[i];
+                        let (gv, gw) = f0[i];
+                        let next_pos = c0 * y0.pos[i]
+                            + mu * pos[k]
+                            + nu * pos2[k]
+                            + mu_t * h * fv
+                            + gamma_t * h * gv;
+                        let next_theta = c0 * y0.theta[i]
+                            + mu * theta[k]
+                            + nu * theta2[k]
+                            + mu_t * h * fw
+                            + gamma_t * h * gw;
+                        let next_len = c0 * y0.len[i]
+                            + mu * len[k]
+                            + nu * len2[k]
+                            + (mu_t + gamma_t) * h * y0.rate[i];
+                        // Shift: prev2 <- prev, prev <- next.
+                        pos2[k] = pos[k];
+                        theta2[k] = theta[k];
+                        len2[k] = len[k];
+                        pos[k] = next_pos;
+                        theta[k] = next_theta;
+                        len[k] = next_len;
+                    }
+                },
+            );
         }
         let mut max_move: f64 = 0.0;
         for i in 0..n {
-            let dr = (self.prev.pos[i] - self.y0.pos[i]).length();
-            let dth = (self.prev.theta[i] - self.y0.theta[i]).abs();
-            max_move = max_move.max(dr + 0.5 * dth * self.y0.len[i]);
-            state.pos[i] = self.prev.pos[i];
-            state.theta[i] = self.prev.theta[i];
+            let dr = (prev.pos[i] - y0.pos[i]).length();
+            let dth = (prev.theta[i] - y0.theta[i]).abs();
+            max_move = max_move.max(dr + 0.5 * dth * y0.len[i]);
+            state.pos[i] = prev.pos[i];
+            state.theta[i] = prev.theta[i];
             // Growth is linear: exact, whatever the stages did with rounding.
-            state.len[i] = self.y0.len[i] + h * self.y0.rate[i];
+            state.len[i] = y0.len[i] + h * y0.rate[i];
         }
         Ok(max_move)
     }

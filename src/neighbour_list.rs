@@ -9,7 +9,7 @@
 //! every rod's move at most `skin/2`, a pair that was `d + skin` or more
 //! apart cannot have come closer than `d`.
 
-use crate::geometry::closest_points_segments;
+use crate::contact_batch::PairBatch;
 use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_in, pool_for,
 };
@@ -131,20 +131,31 @@ impl NeighbourList {
         let grid = &grid;
         let starts = (0..n).step_by(KERNEL_CHUNK);
         let parts = map_items(pool_for(pool, n), starts, |lo| {
-            let (mut counts, mut partners, mut near) = (Vec::new(), Vec::new(), Vec::new());
-            for k in lo..(lo + KERNEL_CHUNK).min(n) {
-                let a = grid.rods[k];
-                let before = partners.len();
-                let count = grid.near_pairs(k, k + 1, &mut near);
-                for &m in &near[..count] {
-                    let b = &grid.rods[m as usize];
-                    let cp = closest_points_segments(a.c, a.u, a.h, b.c, b.u, b.h);
-                    if (cp.on_a - cp.on_b).length_squared() < reach * reach {
-                        partners.push(m);
+            let hi = (lo + KERNEL_CHUNK).min(n);
+            let (mut counts, mut partners, mut near) =
+                (vec![0u32; hi - lo], Vec::new(), Vec::new());
+            let mut batch = PairBatch::default();
+            // Candidates in (rod, partner) order, measured a batch at a time.
+            let flush = |batch: &mut PairBatch, partners: &mut Vec<u32>, counts: &mut [u32]| {
+                batch.within(&grid.rods, reach);
+                for p in 0..batch.len() {
+                    if batch.is_within(p) {
+                        partners.push(batch.second[p]);
+                        counts[batch.first[p] as usize - lo] += 1;
                     }
                 }
-                counts.push((partners.len() - before) as u32);
+                batch.clear();
+            };
+            for k in lo..hi {
+                let count = grid.near_pairs(k, k + 1, &mut near);
+                for &m in &near[..count] {
+                    batch.push(&grid.rods, k as u32, m);
+                    if batch.is_full() {
+                        flush(&mut batch, &mut partners, &mut counts);
+                    }
+                }
             }
+            flush(&mut batch, &mut partners, &mut counts);
             (counts, partners)
         });
         self.start.clear();

@@ -342,11 +342,15 @@ fn smoke_run_writes_every_output_file() {
 #[test]
 fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
     let tmp = tempfile::tempdir().unwrap();
-    let runs: [(&str, &[&str]); 4] = [
+    let rkc = ["--stepper", "adaptive-rkc", "--tolerance", "1e-2"];
+    let runs: [(&str, &[&str]); 6] = [
         ("t1", &["--threads", "1"]),
         ("t2", &["--threads", "2"]),
         ("t2again", &["--threads", "2"]),
         ("seed", &["--threads", "2", "--seed", "12"]),
+        // The adaptive stepper's own passes (RKC stages) on the pool too.
+        ("rkc1", &["--threads", "1", rkc[0], rkc[1], rkc[2], rkc[3]]),
+        ("rkc2", &["--threads", "2", rkc[0], rkc[1], rkc[2], rkc[3]]),
     ];
     // Started together: the runs also see each other's load.
     let children: Vec<(PathBuf, Child)> = runs
@@ -396,7 +400,7 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
         base_snaps.len(),
         base_snaps.keys()
     );
-    for other in &outs[1..3] {
+    let same_files = |base: &PathBuf, other: &PathBuf| {
         for f in ["observables.csv", "lineage.csv"] {
             assert!(
                 std::fs::read(base.join(f)).unwrap() == std::fs::read(other.join(f)).unwrap(),
@@ -405,7 +409,7 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
                 other.display()
             );
         }
-        let snaps = snapshots(other);
+        let (base_snaps, snaps) = (snapshots(base), snapshots(other));
         assert_eq!(
             base_snaps.keys().collect::<Vec<_>>(),
             snaps.keys().collect::<Vec<_>>(),
@@ -420,7 +424,11 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
                 other.display()
             );
         }
+    };
+    for other in &outs[1..3] {
+        same_files(base, other);
     }
+    same_files(&outs[4], &outs[5]);
 
     let seeded = &outs[3];
     let same_lineage = std::fs::read(base.join("lineage.csv")).unwrap()
