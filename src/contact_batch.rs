@@ -7,8 +7,8 @@
 //! and at the cost of its mispredicted branches. Here the same arithmetic
 //! runs branch-free over [`BATCH`] pairs laid out as separate arrays, every
 //! branch turned into a select between values that are both computed, so
-//! the compiler vectorises the loop (2 lanes of `f64` with SSE2, 4 with
-//! AVX2 and 8 with AVX-512, chosen when the process starts).
+//! the compiler vectorises the loop (2 lanes of `f64` with SSE2 or NEON, 4
+//! with AVX2 and 8 with AVX-512, chosen when the process starts).
 //!
 //! Every operation is the one [`contact`] does, in the same order, and no
 //! operation is fused (Rust never contracts `a * b + c`), so each lane's
@@ -17,6 +17,10 @@
 //! there, exactly parallel axes (`|u_a × u_b| <` [`PARALLEL_EPS`]) and
 //! crossing axes (`δ ≤` [`CROSSING_EPS`]` d`), are rare; such a pair is
 //! marked and evaluated by [`contact`] itself.
+//!
+//! The same lanes answer the neighbour list's question at a rebuild,
+//! whether two axes are closer than `d + skin` ([`PairBatch::within`]),
+//! with the closest points of [`closest_points_segments`].
 
 use crate::geometry::{PARALLEL_EPS, closest_points_segments};
 use crate::mechanics::{CROSSING_EPS, Contact, ContactLaw, contact};
@@ -26,16 +30,18 @@ use glam::DVec2;
 /// Pairs per batch.
 pub const BATCH: usize = 64;
 
-/// What [`PairBatch::evaluate`] found for one pair.
+/// What [`PairBatch::evaluate`] (or [`PairBatch::within`]) found for one
+/// pair.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[repr(u8)]
 enum Outcome {
     /// The rods do not overlap.
     #[default]
     Apart = 0,
-    /// The rods overlap; the lane's outputs hold the contact.
+    /// The rods overlap (the lane's outputs hold the contact), or for
+    /// `within` the axes are closer than the limit.
     Touch = 1,
-    /// Parallel or crossing axes: evaluate with [`contact`].
+    /// Parallel or crossing axes: left to the scalar routine.
     Scalar = 2,
 }
 
