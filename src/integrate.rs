@@ -194,16 +194,14 @@ pub fn euler_update(
 ) -> f64 {
     let friction = dynamics.physics.friction;
     let n = state.len();
-    let chunk = crate::parallel::PASS_CHUNK;
-    let items = state
-        .pos
-        .chunks_mut(chunk)
-        .zip(state.theta.chunks_mut(chunk))
-        .zip(state.len.chunks_mut(chunk))
-        .zip(state.rate.chunks(chunk))
-        .zip(forces.force.chunks(chunk).zip(forces.torque.chunks(chunk)));
+    let items = state.chunks_mut(PASS_CHUNK).zip(
+        forces
+            .force
+            .chunks(PASS_CHUNK)
+            .zip(forces.torque.chunks(PASS_CHUNK)),
+    );
     let pool = crate::mechanics::pool_for(dynamics.pool, n);
-    crate::parallel::map_items(pool, items, |((((pos, theta), len), rate), (f, t))| {
+    map_items(pool, items, |((pos, theta, len, rate), (f, t))| {
         let mut max_move: f64 = 0.0;
         for i in 0..pos.len() {
             let (v, w) = motion(f[i], t[i], len[i], friction);
@@ -529,19 +527,14 @@ impl RkcStages {
             // Cell by cell, in fixed chunks on the pool: the same
             // arithmetic for any number of threads.
             let items = prev
-                .pos
                 .chunks_mut(PASS_CHUNK)
-                .zip(prev.theta.chunks_mut(PASS_CHUNK))
-                .zip(prev.len.chunks_mut(PASS_CHUNK))
-                .zip(prev2.pos.chunks_mut(PASS_CHUNK))
-                .zip(prev2.theta.chunks_mut(PASS_CHUNK))
-                .zip(prev2.len.chunks_mut(PASS_CHUNK))
+                .zip(prev2.chunks_mut(PASS_CHUNK))
                 .enumerate();
             let (y0, f0, stage_slopes) = (&*y0, &*f0, &*stage_slopes);
             map_items(
                 pool,
                 items,
-                |(c, (((((pos, theta), len), pos2), theta2), len2))| {
+                |(c, ((pos, theta, len, _), (pos2, theta2, len2, _)))| {
                     for k in 0..pos.len() {
                         let i = c * PASS_CHUNK + k;
                         let (fv, fw) = stage_slopes[i];

@@ -48,6 +48,21 @@ impl CellState {
         self.pop.clear();
     }
 
+    /// The positions, angles and lengths (mutable) and the elongation rates
+    /// in fixed chunks of `chunk` cells, for the passes on the pool.
+    #[allow(clippy::type_complexity)]
+    pub fn chunks_mut(
+        &mut self,
+        chunk: usize,
+    ) -> impl Iterator<Item = (&mut [DVec2], &mut [f64], &mut [f64], &[f64])> {
+        self.pos
+            .chunks_mut(chunk)
+            .zip(self.theta.chunks_mut(chunk))
+            .zip(self.len.chunks_mut(chunk))
+            .zip(self.rate.chunks(chunk))
+            .map(|(((pos, theta), len), rate)| (pos, theta, len, rate))
+    }
+
     /// Append one cell.
     pub fn push(&mut self, entity: Entity, pos: DVec2, theta: f64, len: f64, rate: f64, pop: u16) {
         self.entity.push(entity);
