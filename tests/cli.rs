@@ -343,7 +343,7 @@ fn smoke_run_writes_every_output_file() {
 fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
     let tmp = tempfile::tempdir().unwrap();
     let rkc = ["--stepper", "adaptive-rkc", "--tolerance", "1e-2"];
-    let runs: [(&str, &[&str]); 6] = [
+    let runs: [(&str, &[&str]); 7] = [
         ("t1", &["--threads", "1"]),
         ("t2", &["--threads", "2"]),
         ("t2again", &["--threads", "2"]),
@@ -351,6 +351,8 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
         // The adaptive stepper's own passes (RKC stages) on the pool too.
         ("rkc1", &["--threads", "1", rkc[0], rkc[1], rkc[2], rkc[3]]),
         ("rkc2", &["--threads", "2", rkc[0], rkc[1], rkc[2], rkc[3]]),
+        // The contact kernel on 2 lanes (SSE2) instead of the machine's widest.
+        ("lanes2", &["--threads", "2"]),
     ];
     // Started together: the runs also see each other's load.
     let children: Vec<(PathBuf, Child)> = runs
@@ -367,7 +369,11 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
             args.extend(extra.iter().map(OsStr::new));
             // Use the threads from 64 cells on, so the colony (up to 300
             // cells, two kernel chunks) really runs the parallel kernel.
-            let child = command(args)
+            let mut cmd = command(args);
+            if *name == "lanes2" {
+                cmd.env("COLONY_VECTOR_WIDTH", "2");
+            }
+            let child = cmd
                 .env("COLONY_PARALLEL_MIN_CELLS", "64")
                 .stdout(Stdio::piped())
                 .stderr(Stdio::piped())
@@ -429,6 +435,7 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
         same_files(base, other);
     }
     same_files(&outs[4], &outs[5]);
+    same_files(base, &outs[6]);
 
     let seeded = &outs[3];
     let same_lineage = std::fs::read(base.join("lineage.csv")).unwrap()
