@@ -474,6 +474,7 @@ fn main() -> ExitCode {
             steppers,
             from.as_deref(),
             *tile,
+            cli.quiet,
         ),
         Some(Command::Sweep(args)) => sweep(args, cli.quiet),
         Some(Command::Collect(args)) => collect(args, cli.quiet),
@@ -627,7 +628,13 @@ fn bench(
     steppers: &[String],
     from: Option<&std::path::Path>,
     tile: bool,
+    quiet: bool,
 ) -> Result<ExitCode, RunError> {
+    let say = |m: &str| {
+        if !quiet {
+            eprintln!("colony bench: {m}");
+        }
+    };
     let mut specs = Vec::new();
     for s in steppers {
         // name:dt, or name:dt:tolerance for an adaptive method.
@@ -667,15 +674,19 @@ fn bench(
         Some(run) => colony::bench::colonies_from(run, &sizes, tile)?
             .into_iter()
             .map(|(colony, what)| {
-                eprintln!("colony bench: {what}");
+                say(&what);
                 colony
             })
             .collect(),
         None => {
             let grow_threads = threads.iter().copied().max().unwrap_or(1);
-            colony::bench::grow_colonies(&sizes, grow_threads, |m| eprintln!("colony bench: {m}"))?
+            colony::bench::grow_colonies(&sizes, grow_threads, |m| say(m))?
         }
     };
+    say(&format!(
+        "the contact kernel runs {} lanes of f64 on this CPU (COLONY_VECTOR_WIDTH=2|4 lowers it)",
+        colony::contact_batch::vector_width()
+    ));
     println!("{}", colony::bench::BENCH_HEADER);
     for cells in &colonies {
         for &t in threads {

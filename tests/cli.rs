@@ -1713,6 +1713,8 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
         "euler:0.005,rkc:0.2,adaptive-rkc:0.005:1e-2",
     ]);
     assert_success(&o, "colony bench");
+    let said = String::from_utf8(o.stderr).unwrap();
+    assert!(said.contains("lanes of f64"), "{said}");
     let text = String::from_utf8(o.stdout).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -1735,6 +1737,24 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
             other => panic!("unexpected stepper {other}"),
         }
     }
+    let quiet = colony([
+        "-q",
+        "bench",
+        "--cells",
+        "60",
+        "--threads",
+        "1",
+        "--min-steps",
+        "2",
+        "--min-seconds",
+        "0",
+    ]);
+    assert_success(&quiet, "colony -q bench");
+    assert!(
+        quiet.stderr.is_empty(),
+        "-q bench printed: {}",
+        String::from_utf8_lossy(&quiet.stderr)
+    );
     for bad in [
         "euler",
         "euler:0.005:1e-2",
