@@ -10,7 +10,9 @@
 //!
 //! The kernel evaluates each pair once, in fixed chunks of the grid's sorted
 //! order, and adds the results in a fixed order, so the forces are
-//! bit-identical for any number of threads.
+//! bit-identical for any number of threads. Within a chunk the pairs go
+//! through [`crate::contact_batch`] 64 at a time, which computes
+//! [`contact`] in the vector registers with the same result to the bit.
 
 use crate::contact_batch::PairBatch;
 use crate::geometry::closest_points_segments;
