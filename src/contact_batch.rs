@@ -12,8 +12,11 @@
 //!
 //! Every operation is the one [`contact`] does, in the same order, and no
 //! operation is fused (Rust never contracts `a * b + c`), so each lane's
-//! result is bit-identical to [`contact`]'s for the same pair on any
-//! machine and with any lane width. The two cases that take other formulas
+//! result is bit-identical to [`contact`]'s for the same pair of finite
+//! rods on any machine and with any lane width. (A non-finite rod is a
+//! pair apart here, where the scalar law would return a non-finite
+//! contact; the neighbour list refuses non-finite states before any force
+//! is evaluated, so the kernel never sees one.) The two cases that take other formulas
 //! there, exactly parallel axes (`|u_a × u_b| <` [`PARALLEL_EPS`]) and
 //! crossing axes (`δ ≤` [`CROSSING_EPS`]` d`), are rare; such a pair is
 //! marked and evaluated by [`contact`] itself.
