@@ -25,8 +25,8 @@
 //! whether two axes are closer than `d + skin` ([`PairBatch::within`]),
 //! with the closest points of [`closest_points_segments`].
 
-use crate::geometry::{PARALLEL_EPS, closest_points_segments};
-use crate::mechanics::{CROSSING_EPS, Contact, ContactLaw, contact};
+use crate::geometry::{PARALLEL_EPS, closest_points_segments, skew_params};
+use crate::mechanics::{CROSSING_EPS, Contact, ContactLaw, contact, near_parallel_shift};
 use crate::neighbours::Rod;
 use glam::DVec2;
 
@@ -341,22 +341,9 @@ unsafe fn evaluate_avx2(batch: &mut PairBatch, job: Job) {
     run_lanes(batch, job);
 }
 
-/// `x` clamped to `[-h, h]`, as [`crate::geometry`]'s `clamp_sym`.
-#[inline(always)]
-fn clamp_sym(x: f64, h: f64) -> f64 {
-    if x > h {
-        h
-    } else if x < -h {
-        -h
-    } else {
-        x
-    }
-}
-
 /// [`crate::mechanics`]'s `near_parallel_point` for one lane: rod `a`
 /// (centre `ac`, axis `au`, half-length `ah`) against rod `b`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn near_parallel_point(
     (acx, acy, aux, auy, ah): (f64, f64, f64, f64, f64),
     (bcx, bcy, bux, buy, bh): (f64, f64, f64, f64, f64),
@@ -366,15 +353,7 @@ fn near_parallel_point(
 ) -> f64 {
     let s0 = aux * (bcx - acx) + auy * (bcy - acy);
     let half = bh * (aux * bux + auy * buy).abs();
-    let lo = (-ah).max(s0 - half);
-    let hi = ah.min(s0 + half);
-    let overlap = hi - lo;
-    let x = overlap * sin;
-    let keep = overlap <= 0.0 || x >= window || window <= 0.0;
-    let x = x / window;
-    let w = (1.0 - x) * (1.0 - x) * (1.0 + 2.0 * x);
-    let moved = s + w * (0.5 * (lo + hi) - s);
-    if keep { s } else { moved }
+    near_parallel_shift(s0, half, ah, s, sin, window)
 }
 
 /// One lane's closest points, as [`closest_points_segments`] computes
@@ -403,14 +382,7 @@ fn closest(
     let f = bux * sx + buy * sy;
     let cross = aux * buy - auy * bux;
     let parallel = cross.abs() < PARALLEL_EPS;
-    let s = clamp_sym((bux * sy - buy * sx) / cross, ah);
-    let t_free = f + s * cos;
-    let t = clamp_sym(t_free, bh);
-    let s = if t == t_free {
-        s
-    } else {
-        clamp_sym(t * cos - c, ah)
-    };
+    let (s, t) = skew_params(bux * sy - buy * sx, cross, c, f, cos, ah, bh);
     let (pax, pay) = (acx + s * aux, acy + s * auy);
     let (pbx, pby) = (bcx + t * bux, bcy + t * buy);
     let (gx, gy) = (pax - pbx, pay - pby);

@@ -40,7 +40,7 @@ pub struct ClosestPoints {
 pub const PARALLEL_EPS: f64 = 1e-9;
 
 /// Clamps `x` to `[-h, h]` without the panics of `f64::clamp` (e.g. for `h < 0`).
-#[inline]
+#[inline(always)]
 fn clamp_sym(x: f64, h: f64) -> f64 {
     if x > h {
         h
@@ -48,6 +48,31 @@ fn clamp_sym(x: f64, h: f64) -> f64 {
         -h
     } else {
         x
+    }
+}
+
+/// The closest points' positions `(s_a, s_b)` along two axes that are not
+/// parallel, from `ub × r` (`r = ca − cb`), `cross = ua × ub`, `c = ua · r`,
+/// `f = ub · r` and `cos = ua · ub`: the non-parallel branch of
+/// [`closest_points_segments`], shared with the vector kernel
+/// ([`crate::contact_batch`]) so that both compute it alike.
+#[inline(always)]
+pub(crate) fn skew_params(
+    ub_cross_r: f64,
+    cross: f64,
+    c: f64,
+    f: f64,
+    cos: f64,
+    ha: f64,
+    hb: f64,
+) -> (f64, f64) {
+    let s = clamp_sym(ub_cross_r / cross, ha);
+    let t_free = f + s * cos;
+    let t = clamp_sym(t_free, hb);
+    if t == t_free {
+        (s, t)
+    } else {
+        (clamp_sym(t * cos - c, ha), t)
     }
 }
 
@@ -89,14 +114,7 @@ pub fn closest_points_segments(
         // clamp it, take the best t for that s, and if t had to be clamped take
         // the best (clamped) s for that t. |cross| >= PARALLEL_EPS, so the
         // division is finite; h == 0 collapses the clamps to 0.
-        let s = clamp_sym(ub.perp_dot(r) / cross, ha);
-        let t_free = f + s * d;
-        let t = clamp_sym(t_free, hb);
-        if t == t_free {
-            (s, t)
-        } else {
-            (clamp_sym(t * d - c, ha), t)
-        }
+        skew_params(ub.perp_dot(r), cross, c, f, d, ha, hb)
     };
 
     ClosestPoints {

@@ -63,19 +63,33 @@ fn near_parallel_point(a: &Rod, b: &Rod, s: f64, sin: f64, window: f64) -> f64 {
     // b's axis projected onto a's: centre s0, half-extent h_b |cos|.
     let s0 = a.u.dot(b.c - a.c);
     let half = b.h * a.u.dot(b.u).abs();
-    let lo = (-a.h).max(s0 - half);
-    let hi = a.h.min(s0 + half);
+    near_parallel_shift(s0, half, a.h, s, sin, window)
+}
+
+/// [`near_parallel_point`] from the projection of `b`'s axis on `a`'s
+/// (centre `s0`, half-extent `half`) and `a`'s half-length `ha`; branch-free,
+/// so that the vector kernel ([`crate::contact_batch`]) shares it.
+#[inline(always)]
+pub(crate) fn near_parallel_shift(
+    s0: f64,
+    half: f64,
+    ha: f64,
+    s: f64,
+    sin: f64,
+    window: f64,
+) -> f64 {
+    let lo = (-ha).max(s0 - half);
+    let hi = ha.min(s0 + half);
     let overlap = hi - lo;
     // x = how far the gap changes along the overlap, in windows.
     let x = overlap * sin;
-    if overlap <= 0.0 || x >= window || window <= 0.0 {
-        return s;
-    }
+    let keep = overlap <= 0.0 || x >= window || window <= 0.0;
     let x = x / window;
     // Smoothstep weight: 1 (the middle) for parallel axes, 0 (the exact
     // point) from one window on, with zero slope at both ends.
     let w = (1.0 - x) * (1.0 - x) * (1.0 + 2.0 * x);
-    s + w * (0.5 * (lo + hi) - s)
+    let moved = s + w * (0.5 * (lo + hi) - s);
+    if keep { s } else { moved }
 }
 
 /// One contact as seen from cell `a`.
