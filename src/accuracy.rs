@@ -49,8 +49,8 @@ use std::time::Duration;
 /// One run of the comparison: a method and its step or tolerance.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rung {
-    /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`, `adaptive-rkc`),
-    /// or [`ADAPTIVE_RKC_MAX`].
+    /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`, `adaptive-rkc`,
+    /// `backward-euler`, `adaptive-backward-euler`), or [`ADAPTIVE_RKC_MAX`].
     pub method: String,
     /// Fixed step, or an adaptive method's first step (time units).
     pub dt: Option<f64>,
@@ -108,6 +108,12 @@ pub fn default_ladder(dt0: f64) -> Vec<Rung> {
     }));
     out.extend([3e-2, 1e-2, 1e-3, 1e-5].iter().map(|&t| Rung {
         method: "adaptive-rkc".into(),
+        dt: Some(dt0),
+        tolerance: Some(t),
+    }));
+    out.extend(fixed("backward-euler", &[400.0, 1600.0]));
+    out.extend([1e-2, 1e-3].iter().map(|&t| Rung {
+        method: "adaptive-backward-euler".into(),
         dt: Some(dt0),
         tolerance: Some(t),
     }));

@@ -271,17 +271,22 @@ pub fn apply_contact_forces(
     times.forces += start.elapsed();
 }
 
-/// Time from `t` to the next output frame or just past the next division
-/// (growth is linear, so division times are known in advance).
+/// Time from `t` to the next output frame or, with `divisions`, just past
+/// the next division (growth is linear, so division times are known in
+/// advance).
 pub fn time_to_next_event(
     state: &CellState,
     populations: &crate::params::Populations,
     frames: &FrameClock,
     t: f64,
+    divisions: bool,
 ) -> f64 {
     let mut next = frames.time_of(frames.next) - t;
     if next <= 0.0 {
         next = f64::INFINITY;
+    }
+    if !divisions {
+        return next;
     }
     for i in 0..state.len() {
         if state.rate[i] > 0.0 {
@@ -321,7 +326,13 @@ pub fn integrate_cells(
     let mut dynamics =
         Dynamics::new(&physics, &law.0, workers.pool.as_ref(), &forces).with_list(&mut list);
     let max_dt = if stepper.0.lands_on_events() {
-        time_to_next_event(&state, &populations, &frames, clock.t)
+        time_to_next_event(
+            &state,
+            &populations,
+            &frames,
+            clock.t,
+            stepper.0.lands_on_divisions(),
+        )
     } else {
         f64::INFINITY
     };

@@ -126,6 +126,35 @@ pub fn divide(
     ])
 }
 
+/// The daughters of a mother that reached its division length `division_length`
+/// some time before the step's end (a step that does not land on divisions):
+/// returns them as if the mother had divided at that exact time, `τ = (l − L)
+/// / g` ago, and `τ`. Each daughter has length `L/2 + g_k τ` (grown at its
+/// own rate since) and shares a tip with the mother, so both are where
+/// `divide` would have put them, up to the growth since. With `τ = 0` they are
+/// `daughters` unchanged.
+pub fn as_of_division(
+    mother: &Mother,
+    mut daughters: [Daughter; 2],
+    division_length: f64,
+) -> ([Daughter; 2], f64) {
+    let tau = if mother.rate > 0.0 && mother.len > division_length {
+        (mother.len - division_length) / mother.rate
+    } else {
+        0.0
+    };
+    if tau > 0.0 {
+        let axis = DVec2::new(mother.theta.cos(), mother.theta.sin());
+        let half = 0.5 * mother.len;
+        for (k, d) in daughters.iter_mut().enumerate() {
+            d.len = 0.5 * division_length + d.rate * tau;
+            let side = if k == 0 { -1.0 } else { 1.0 };
+            d.pos = mother.pos + side * (half - 0.5 * d.len) * axis;
+        }
+    }
+    (daughters, tau)
+}
+
 /// A cell born during the run, waiting to be written to `lineage.csv`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Birth {
@@ -182,6 +211,10 @@ impl SimClock {
 
 /// Divide every growing cell that reached its population's division length.
 /// The mother's entity becomes the first daughter; the second is spawned.
+/// A cell that passed its division length during the step divides as of its
+/// exact division time ([`as_of_division`]): that is its daughters' birth
+/// time, and they have grown since. So lengths and birth times are those of
+/// the exact division times for every stepper, landing on divisions or not.
 #[allow(clippy::type_complexity, clippy::too_many_arguments)]
 pub fn divide_cells(
     mut commands: Commands,
@@ -224,6 +257,8 @@ pub fn divide_cells(
                 return;
             }
         };
+        let (daughters, tau) = as_of_division(&mother, daughters, info.division_length);
+        let born = clock.t - tau;
         let parent = id.id;
         let [d0, d1] = daughters;
         pos.0 = d0.pos;
@@ -232,7 +267,7 @@ pub fn divide_cells(
         *id = CellId {
             id: d0.id,
             parent: Some(parent),
-            born: clock.t,
+            born,
         };
         commands.spawn((
             Position(d1.pos),
@@ -243,7 +278,7 @@ pub fn divide_cells(
             CellId {
                 id: d1.id,
                 parent: Some(parent),
-                born: clock.t,
+                born,
             },
         ));
         count.0 += 1;
@@ -252,7 +287,7 @@ pub fn divide_cells(
                 id: d.id,
                 parent: Some(parent),
                 population: pop.0,
-                born: clock.t,
+                born,
             });
         }
     }
@@ -285,6 +320,34 @@ mod tests {
             assert!((2.5e-4..7.5e-4).contains(&r));
         }
         assert_ne!(a.rate, b.rate);
+    }
+
+    #[test]
+    fn a_late_division_is_dated_and_grown_from_the_exact_division_time() {
+        let (pos, theta, rate) = (DVec2::new(1.0, 2.0), 0.3, 5e-4);
+        let (big_l, tau) = (10.0, 40.0);
+        let m = Mother {
+            id: CellId::root_id(2),
+            pos,
+            theta,
+            len: big_l + rate * tau,
+            rate,
+        };
+        let halves = divide(3, &m, rate, RateRedraw::BothDaughters).unwrap();
+        let ([a, b], late) = as_of_division(&m, halves, big_l);
+        assert!((late - tau).abs() < 1e-9 * tau);
+        for (d, h) in [(a, halves[0]), (b, halves[1])] {
+            assert_eq!(d.rate, h.rate);
+            assert!((d.len - (0.5 * big_l + d.rate * tau)).abs() < 1e-12);
+        }
+        // The daughters keep the mother's outer tips.
+        let axis = DVec2::new(theta.cos(), theta.sin());
+        assert!((a.pos - 0.5 * a.len * axis - (pos - 0.5 * m.len * axis)).length() < 1e-12);
+        assert!((b.pos + 0.5 * b.len * axis - (pos + 0.5 * m.len * axis)).length() < 1e-12);
+        // On time, nothing changes.
+        let exact = Mother { len: big_l, ..m };
+        let halves = divide(3, &exact, rate, RateRedraw::BothDaughters).unwrap();
+        assert_eq!(as_of_division(&exact, halves, big_l), (halves, 0.0));
     }
 
     #[test]

@@ -78,6 +78,21 @@ impl<'a> Dynamics<'a> {
         Ok(&self.scratch)
     }
 
+    /// Call `f(i, j, contact)` for every contact of an intermediate
+    /// `state` (packed indices, a fixed order); counts as one evaluation.
+    pub fn contacts_at(
+        &mut self,
+        state: &CellState,
+        f: impl FnMut(usize, usize, crate::mechanics::Contact),
+    ) -> Result<(), StepError> {
+        let law = self.law;
+        self.list()
+            .for_each_contact(state, law, f)
+            .map_err(|e| StepError::new(e.to_string()))?;
+        self.evaluations += 1;
+        Ok(())
+    }
+
     /// An upper bound on the spectral radius of the mechanics' Jacobian at
     /// `state` (Gershgorin): for each cell, `8 Σ_c k_c / (ζ l)` over its
     /// contacts, with `k_c = 1.5 F0 √(d h_c)` the Hertz stiffness of contact
@@ -158,9 +173,16 @@ pub trait Stepper: Send + Sync + 'static {
     /// Name as used in scenario files and on the command line.
     fn name(&self) -> &'static str;
     /// Whether the stepper wants `max_dt` to end steps on output frames and
-    /// just past the next division (adaptive methods do; fixed steps ignore it).
+    /// just past the next division (the adaptive methods and backward Euler
+    /// do; the explicit fixed steps ignore it).
     fn lands_on_events(&self) -> bool {
         false
+    }
+    /// Whether steps that land on events also land just past divisions
+    /// (only with [`Self::lands_on_events`]). A method that steps over them
+    /// lets cells divide at the step's end, as of their exact division time.
+    fn lands_on_divisions(&self) -> bool {
+        true
     }
     /// Advance `state` by one step of at most `max_dt`.
     fn step(

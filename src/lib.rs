@@ -12,6 +12,7 @@ pub mod draw;
 pub mod engine;
 pub mod geometry;
 pub mod growth;
+pub mod implicit;
 pub mod integrate;
 pub mod lineage;
 pub mod measure;

@@ -50,17 +50,20 @@ struct Cli {
     /// fixed step, the paper's method), heun (explicit trapezoidal RK2, fixed
     /// step), rkc (Runge-Kutta-Chebyshev, stabilized explicit, fixed step,
     /// stable far past Euler's step), adaptive-heun (Heun with an embedded Euler error estimate,
-    /// step-size control and rejection) or adaptive-rkc (RKC with the SSV98 embedded error
-    /// estimate, step-size control and rejection, stages from the spectral radius).
-    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"])]
+    /// step-size control and rejection), adaptive-rkc (RKC with the SSV98 embedded error
+    /// estimate, step-size control and rejection, stages from the spectral radius),
+    /// backward-euler (implicit Euler solved by Newton's method with conjugate
+    /// gradients, fixed step, stable at any step) or adaptive-backward-euler (the
+    /// same with a local error estimate, step-size control and rejection).
+    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc", "backward-euler", "adaptive-backward-euler"])]
     stepper: Option<String>,
     /// Step size in time units (the paper's is 0.005; the first step of an
     /// adaptive method), replacing the file's.
     #[arg(long, value_name = "X")]
     dt: Option<f64>,
     /// Local error tolerance of an adaptive stepper, in d per step (default
-    /// 1e-6 for adaptive-heun, 1e-5 for adaptive-rkc; 1e-2 is adaptive-rkc's fast
-    /// setting for colonies).
+    /// 1e-6 for adaptive-heun, 1e-5 for adaptive-rkc, 1e-6 for
+    /// adaptive-backward-euler; 1e-2 is adaptive-rkc's fast setting for colonies).
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
     /// How adaptive-rkc reduces the cells' local errors to the one number
@@ -93,8 +96,9 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
         /// Steppers to time, comma-separated `name:dt` (names: euler, heun,
-        /// rkc, adaptive-heun, adaptive-rkc; an adaptive method's dt is its
-        /// first step, and `name:dt:tolerance` sets its tolerance).
+        /// rkc, adaptive-heun, adaptive-rkc, backward-euler,
+        /// adaptive-backward-euler; an adaptive method's dt is its first
+        /// step, and `name:dt:tolerance` sets its tolerance).
         #[arg(long, value_delimiter = ',', default_value = "euler:0.005")]
         steppers: Vec<String>,
         /// Take the colonies from a finished run's snapshots instead of
@@ -166,7 +170,7 @@ enum Command {
         reference_dt: Option<f64>,
         /// Methods of the ladder, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
-              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"])]
+              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc", "backward-euler", "adaptive-backward-euler"])]
         methods: Vec<String>,
         /// Steps of euler [default: 1, 2, 4, 8 × the scenario's].
         #[arg(long, value_delimiter = ',', value_name = "DTS")]
@@ -183,6 +187,14 @@ enum Command {
         /// Tolerances of adaptive-rkc in d per step [default: 3e-2, 1e-2, 1e-3, 1e-5 (the default)].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         rkc_tolerance: Vec<f64>,
+        /// Steps of backward-euler [default: 400, 1600 × the scenario's] (only with
+        /// --methods naming it).
+        #[arg(long, value_delimiter = ',', value_name = "DTS")]
+        implicit_dt: Vec<f64>,
+        /// Tolerances of adaptive-backward-euler in d per step [default: 1e-2, 1e-3]
+        /// (only with --methods naming it).
+        #[arg(long, value_delimiter = ',', value_name = "TOLS")]
+        implicit_tolerance: Vec<f64>,
         /// Error norm of the ladder's adaptive-rkc rungs (see --error-norm);
         /// with max their run folders are named adaptive-rkc-max_….
         #[arg(long, value_name = "NORM", default_value = "rms", value_parser = ["rms", "max"])]
@@ -211,7 +223,7 @@ enum Command {
         sizes: Vec<usize>,
         /// Methods, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
-              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"])]
+              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc", "backward-euler", "adaptive-backward-euler"])]
         methods: Vec<String>,
         /// Steps of each probe.
         #[arg(long, default_value_t = 100, value_name = "N")]
@@ -495,6 +507,8 @@ fn main() -> ExitCode {
             rkc_dt,
             adaptive_tolerance,
             rkc_tolerance,
+            implicit_dt,
+            implicit_tolerance,
             rkc_error_norm,
             threads,
         }) => accuracy(AccuracyArgs {
@@ -509,7 +523,15 @@ fn main() -> ExitCode {
             reference,
             reference_dt: *reference_dt,
             methods,
-            lists: [euler_dt, heun_dt, rkc_dt, adaptive_tolerance, rkc_tolerance],
+            lists: [
+                euler_dt,
+                heun_dt,
+                rkc_dt,
+                adaptive_tolerance,
+                rkc_tolerance,
+                implicit_dt,
+                implicit_tolerance,
+            ],
             rkc_max_norm: parse_norm(rkc_error_norm) == colony::integrate::ErrorNorm::Max,
             threads: *threads,
             quiet: cli.quiet,
@@ -711,8 +733,10 @@ struct AccuracyArgs<'a> {
     reference: &'a str,
     reference_dt: Option<f64>,
     methods: &'a [String],
-    /// Steps of euler, heun, rkc and tolerances of adaptive-heun and adaptive-rkc.
-    lists: [&'a Vec<f64>; 5],
+    /// Steps of euler, heun, rkc, tolerances of adaptive-heun and
+    /// adaptive-rkc, steps of backward-euler and tolerances of
+    /// adaptive-backward-euler.
+    lists: [&'a Vec<f64>; 7],
     /// Run the adaptive-rkc rungs with the max error norm.
     rkc_max_norm: bool,
     threads: Option<u32>,
@@ -727,9 +751,17 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
         .into_iter()
         .filter(|r| a.methods.contains(&r.method))
         .collect();
-    for (method, list) in ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"]
-        .iter()
-        .zip(a.lists)
+    for (method, list) in [
+        "euler",
+        "heun",
+        "rkc",
+        "adaptive-heun",
+        "adaptive-rkc",
+        "backward-euler",
+        "adaptive-backward-euler",
+    ]
+    .iter()
+    .zip(a.lists)
     {
         if list.is_empty() {
             continue;

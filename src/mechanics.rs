@@ -558,10 +558,23 @@ pub(crate) mod two_rods {
             let exact = (H0.powf(-0.5) + physics.stiffness * t / (physics.friction * L)).powi(-2);
             worst_relative = worst_relative.max((h - exact).abs() / exact);
             worst_absolute = worst_absolute.max((h - exact).abs());
-            // Side by side: no torque, no sliding along the axis.
-            assert_eq!(state.theta, vec![0.0, 0.0], "{label}, step {steps}");
-            assert_eq!(state.pos[0].x, 0.0, "{label}, step {steps}");
-            assert_eq!(state.pos[1].x, 0.0, "{label}, step {steps}");
+            // Side by side: no torque, no sliding along the axis. Exactly,
+            // for the explicit methods (sums of zero torques); an implicit
+            // method's iterative solve leaves rounding noise of its
+            // finite-difference Jacobian, far below its Newton tolerance.
+            let slack = if label.contains("backward-euler") {
+                1e-6
+            } else {
+                0.0
+            };
+            for v in [
+                state.theta[0],
+                state.theta[1],
+                state.pos[0].x,
+                state.pos[1].x,
+            ] {
+                assert!(v.abs() <= slack, "{label}, step {steps}: {v}");
+            }
         }
         Relaxation {
             worst_relative,

@@ -131,6 +131,38 @@ pub enum StepperSpec {
         #[serde(default)]
         error_norm: crate::integrate::ErrorNorm,
     },
+    /// Backward (implicit) Euler with a fixed step `dt`: each step solves
+    /// the implicit equations by Newton's method with conjugate gradients
+    /// (`crate::implicit`). Stable at any step, so `dt` is set by accuracy,
+    /// not by the contacts' stiffness; first-order accurate.
+    BackwardEuler {
+        /// Step size.
+        dt: f64,
+    },
+    /// Backward Euler with step-size control: each step's local error
+    /// `h/2 |q̇_{n+1} − q̇_n|`, at rod points in `d`, root mean square over the
+    /// cells, is kept below `tolerance`; a step above it, one whose Newton
+    /// iteration fails or one that breaks the guard's move limit is
+    /// rejected and retried smaller. Steps end on output frames, not at
+    /// divisions (cells divide as of their exact division time).
+    AdaptiveBackwardEuler {
+        /// Largest local error per step, in `d` (default 1e-6: the exact
+        /// two-rod law to 4.4 %, as close as Euler at the paper's step.
+        /// Colonies are run at 1e-3 to 1e-2; BENCHMARKS.md charts its cost
+        /// against the explicit methods).
+        #[serde(default = "default_implicit_tolerance")]
+        tolerance: f64,
+        /// First step size (default 0.005).
+        #[serde(default = "default_dt")]
+        dt: f64,
+        /// Smallest step before the run fails (default 1e-9).
+        #[serde(default = "default_dt_min")]
+        dt_min: f64,
+    },
+}
+
+fn default_implicit_tolerance() -> f64 {
+    1e-6
 }
 
 fn default_tolerance() -> f64 {
@@ -151,7 +183,7 @@ fn default_dt_min() -> f64 {
 
 impl StepperSpec {
     /// Names accepted by `--stepper`, with a line on each.
-    pub const NAMES: [(&'static str, &'static str); 5] = [
+    pub const NAMES: [(&'static str, &'static str); 7] = [
         ("euler", "forward Euler, fixed step (the paper's method)"),
         ("heun", "Heun / explicit trapezoidal RK2, fixed step"),
         (
@@ -165,6 +197,14 @@ impl StepperSpec {
         (
             "adaptive-rkc",
             "RKC2 with the SSV98 embedded error estimate, adaptive step and stages",
+        ),
+        (
+            "backward-euler",
+            "implicit Euler by Newton-CG, fixed step, stable at any step",
+        ),
+        (
+            "adaptive-backward-euler",
+            "implicit Euler by Newton-CG with a local error estimate, adaptive step",
         ),
     ];
 
@@ -187,6 +227,12 @@ impl StepperSpec {
                 spectral_radius: Default::default(),
                 error_norm: Default::default(),
             }),
+            "backward-euler" => Some(StepperSpec::BackwardEuler { dt }),
+            "adaptive-backward-euler" => Some(StepperSpec::AdaptiveBackwardEuler {
+                tolerance: tolerance.unwrap_or_else(default_implicit_tolerance),
+                dt,
+                dt_min: default_dt_min(),
+            }),
             _ => None,
         }
     }
@@ -194,6 +240,7 @@ impl StepperSpec {
     /// The stepper this spec describes; `max_move` is the step guard's move
     /// limit, which the adaptive methods treat as an error and retry smaller.
     pub fn build(&self, max_move: f64) -> Box<dyn crate::integrate::Stepper> {
+        use crate::implicit::BackwardEuler;
         use crate::integrate::{AdaptiveHeun, AdaptiveRkc, ForwardEuler, Heun, Rkc};
         match *self {
             StepperSpec::Euler { dt } => Box::new(ForwardEuler { dt }),
@@ -215,6 +262,14 @@ impl StepperSpec {
                     .with_estimate(spectral_radius)
                     .with_norm(error_norm),
             ),
+            StepperSpec::BackwardEuler { dt } => {
+                Box::new(BackwardEuler::new(None, dt, dt, max_move))
+            }
+            StepperSpec::AdaptiveBackwardEuler {
+                tolerance,
+                dt,
+                dt_min,
+            } => Box::new(BackwardEuler::new(Some(tolerance), dt, dt_min, max_move)),
         }
     }
 
@@ -225,7 +280,9 @@ impl StepperSpec {
             | StepperSpec::Heun { dt }
             | StepperSpec::Rkc { dt }
             | StepperSpec::AdaptiveHeun { dt, .. }
-            | StepperSpec::AdaptiveRkc { dt, .. } => dt,
+            | StepperSpec::AdaptiveRkc { dt, .. }
+            | StepperSpec::BackwardEuler { dt }
+            | StepperSpec::AdaptiveBackwardEuler { dt, .. } => dt,
         }
     }
 
@@ -233,7 +290,8 @@ impl StepperSpec {
     pub fn tolerance(&self) -> Option<f64> {
         match *self {
             StepperSpec::AdaptiveHeun { tolerance, .. }
-            | StepperSpec::AdaptiveRkc { tolerance, .. } => Some(tolerance),
+            | StepperSpec::AdaptiveRkc { tolerance, .. }
+            | StepperSpec::AdaptiveBackwardEuler { tolerance, .. } => Some(tolerance),
             _ => None,
         }
     }
@@ -246,6 +304,8 @@ impl StepperSpec {
             StepperSpec::Rkc { .. } => "rkc",
             StepperSpec::AdaptiveHeun { .. } => "adaptive-heun",
             StepperSpec::AdaptiveRkc { .. } => "adaptive-rkc",
+            StepperSpec::BackwardEuler { .. } => "backward-euler",
+            StepperSpec::AdaptiveBackwardEuler { .. } => "adaptive-backward-euler",
         }
     }
 }
@@ -611,6 +671,11 @@ impl ScenarioSettings {
             dt,
             dt_min,
             ..
+        }
+        | StepperSpec::AdaptiveBackwardEuler {
+            tolerance,
+            dt,
+            dt_min,
         } = self.stepper
         {
             positive(tolerance, "stepper.tolerance")?;

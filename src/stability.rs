@@ -70,7 +70,7 @@ fn ladder(method: &str) -> Vec<(f64, Option<f64>)> {
     let geometric = |lo: f64, n: i32| (0..n).map(move |k| lo * 2f64.powi(k));
     match method {
         "euler" | "heun" => geometric(0.005, 12).map(|d| (d, None)).collect(),
-        "rkc" => geometric(0.05, 14).map(|d| (d, None)).collect(),
+        "rkc" | "backward-euler" => geometric(0.05, 14).map(|d| (d, None)).collect(),
         _ => (0..8)
             .map(|k| (0.005, format!("1e{}", k - 6).parse().ok()))
             .collect(),
@@ -89,6 +89,11 @@ fn stepper_ron(method: &str, dt: f64, tol: Option<f64>) -> String {
         "heun" => format!("Heun(dt: {dt})"),
         "rkc" => format!("Rkc(dt: {dt})"),
         "adaptive-rkc" => format!("AdaptiveRkc(tolerance: {}, dt: {dt})", tol.unwrap_or(1e-2)),
+        "backward-euler" => format!("BackwardEuler(dt: {dt})"),
+        "adaptive-backward-euler" => format!(
+            "AdaptiveBackwardEuler(tolerance: {}, dt: {dt})",
+            tol.unwrap_or(1e-2)
+        ),
         _ => format!("AdaptiveHeun(tolerance: {}, dt: {dt})", tol.unwrap_or(1e-6)),
     }
 }

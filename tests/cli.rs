@@ -343,7 +343,13 @@ fn smoke_run_writes_every_output_file() {
 fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
     let tmp = tempfile::tempdir().unwrap();
     let rkc = ["--stepper", "adaptive-rkc", "--tolerance", "1e-2"];
-    let runs: [(&str, &[&str]); 7] = [
+    let be = [
+        "--stepper",
+        "adaptive-backward-euler",
+        "--tolerance",
+        "1e-2",
+    ];
+    let runs: [(&str, &[&str]); 9] = [
         ("t1", &["--threads", "1"]),
         ("t2", &["--threads", "2"]),
         ("t2again", &["--threads", "2"]),
@@ -353,6 +359,10 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
         ("rkc2", &["--threads", "2", rkc[0], rkc[1], rkc[2], rkc[3]]),
         // The contact kernel on 2 lanes (SSE2) instead of the machine's widest.
         ("lanes2", &["--threads", "2"]),
+        // The implicit stepper: its kernel evaluations on the pool, its
+        // Newton and conjugate-gradient passes in a fixed order.
+        ("be1", &["--threads", "1", be[0], be[1], be[2], be[3]]),
+        ("be2", &["--threads", "2", be[0], be[1], be[2], be[3]]),
     ];
     // Started together: the runs also see each other's load.
     let children: Vec<(PathBuf, Child)> = runs
@@ -436,6 +446,7 @@ fn results_do_not_depend_on_threads_and_do_depend_on_seed() {
     }
     same_files(&outs[4], &outs[5]);
     same_files(base, &outs[6]);
+    same_files(&outs[7], &outs[8]);
 
     let seeded = &outs[3];
     let same_lineage = std::fs::read(base.join("lineage.csv")).unwrap()
@@ -907,6 +918,16 @@ fn the_lineage_tree_is_the_same_for_every_method() {
         ),
         ("rkc", vec!["--stepper", "rkc"]),
         ("adaptive-rkc", vec!["--stepper", "adaptive-rkc"]),
+        // Steps over divisions: cells divide as of their exact times.
+        (
+            "implicit",
+            vec![
+                "--stepper",
+                "adaptive-backward-euler",
+                "--tolerance",
+                "1e-3",
+            ],
+        ),
     ] {
         let out = dir.path().join(name);
         let mut args = extra.clone();
@@ -931,6 +952,21 @@ fn the_lineage_tree_is_the_same_for_every_method() {
         "the adaptive-rkc tree differs"
     );
     assert!(ids(&runs[0]).len() > 20, "too few cells to tell");
+    assert_eq!(
+        ids(&runs[0]),
+        ids(&runs[6]),
+        "the adaptive-backward-euler tree differs"
+    );
+    // Its steps end anywhere between divisions, yet every birth time is the
+    // exact division time that the landing adaptive-rkc run records.
+    let (exact, implicit) = (births(&runs[5]), births(&runs[6]));
+    for (id, t) in &exact {
+        assert!(
+            (t - implicit[id]).abs() <= 1e-6,
+            "cell {id}: born {t} (adaptive-rkc) vs {} (implicit)",
+            implicit[id]
+        );
+    }
     let (a, b) = (births(&runs[0]), births(&runs[2]));
     // dt = 0.05 with T = 100 is 5e-4 in t/T.
     for (id, t) in &a {
