@@ -446,17 +446,15 @@ impl BackwardEuler {
         state: &CellState,
         dynamics: &mut Dynamics<'_>,
     ) -> Result<(), StepError> {
-        self.links.clear();
         let law = *dynamics.law;
         let width = law.width;
-        let links = &mut self.links;
-        dynamics.contacts_at(state, |a, b, _| {
-            let rod = |i: usize| Rod::new(state.pos[i], state.theta[i], state.len[i], width);
-            links.push(Link {
+        let rod = |i: usize| Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+        self.links = dynamics.collect_contacts(state, |a, b, _| {
+            Some(Link {
                 a: a as u32,
                 b: b as u32,
                 k: psd_part(&linearize_pair(&rod(a), &rod(b), &law)),
-            });
+            })
         })?;
         self.work.precondition(&self.links);
         Ok(())

@@ -78,19 +78,21 @@ impl<'a> Dynamics<'a> {
         Ok(&self.scratch)
     }
 
-    /// Call `f(i, j, contact)` for every contact of an intermediate
-    /// `state` (packed indices, a fixed order); counts as one evaluation.
-    pub fn contacts_at(
+    /// `f(i, j, contact)` of every contact of an intermediate `state` where
+    /// it is `Some`, in a fixed order, computed on the pool; counts as one
+    /// evaluation.
+    pub fn collect_contacts<T: Send + 'static>(
         &mut self,
         state: &CellState,
-        f: impl FnMut(usize, usize, crate::mechanics::Contact),
-    ) -> Result<(), StepError> {
-        let law = self.law;
-        self.list()
-            .for_each_contact(state, law, f)
+        f: impl Fn(usize, usize, crate::mechanics::Contact) -> Option<T> + Sync,
+    ) -> Result<Vec<T>, StepError> {
+        let (law, pool) = (self.law, self.pool);
+        let out = self
+            .list()
+            .collect_contacts(state, law, pool, f)
             .map_err(|e| StepError::new(e.to_string()))?;
         self.evaluations += 1;
-        Ok(())
+        Ok(out)
     }
 
     /// An upper bound on the spectral radius of the mechanics' Jacobian at

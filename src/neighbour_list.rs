@@ -240,6 +240,37 @@ impl NeighbourList {
         }
     }
 
+    /// `f(i, j, contact)` for every overlapping pair of `state` (packed
+    /// indices) where it is `Some`, collected in the order of
+    /// [`Self::for_each_contact`]; the pairs are visited in fixed chunks on
+    /// `pool`, so the result does not depend on the number of threads.
+    pub fn collect_contacts<T: Send + 'static>(
+        &mut self,
+        state: &CellState,
+        law: &ContactLaw,
+        pool: Option<&TaskPool>,
+        f: impl Fn(usize, usize, Contact) -> Option<T> + Sync,
+    ) -> Result<Vec<T>, GridError> {
+        self.update_on(state, law.width, pool)?;
+        let n = self.rods.len();
+        let (rods, source, partners) = (&self.rods, &self.source, self.partners_list());
+        let chunks = (0..n.div_ceil(KERNEL_CHUNK))
+            .map(|c| c * KERNEL_CHUNK..((c + 1) * KERNEL_CHUNK).min(n));
+        let parts = map_items(pool_for(pool, n), chunks, |range| {
+            let mut near = Vec::new();
+            let mut out = Vec::new();
+            for k in range {
+                for &m in partners.of(k, &mut near) {
+                    if let Some(c) = crate::mechanics::contact(&rods[k], &rods[m as usize], law) {
+                        out.extend(f(source[k] as usize, source[m as usize] as usize, c));
+                    }
+                }
+            }
+            out
+        });
+        Ok(parts.into_iter().flatten().collect())
+    }
+
     /// Call `f(i, j, contact)` for every overlapping pair of `state` (packed
     /// indices), in a fixed order.
     pub fn for_each_contact(
@@ -357,6 +388,26 @@ mod tests {
         }
         assert_eq!(one.rebuilds, 3);
         assert_eq!(many.rebuilds, 3);
+        // Contacts collected on the pool: those of the serial visit, in its order.
+        let mut serial = Vec::new();
+        one.for_each_contact(&state, &law, |i, j, c| serial.push((i, j, c)))
+            .unwrap();
+        let collected = many
+            .collect_contacts(&state, &law, Some(&pool), |i, j, c| Some((i, j, c)))
+            .unwrap();
+        assert!(serial.len() > n / 2, "{} contacts", serial.len());
+        assert_eq!(serial, collected);
+        let odd = many
+            .collect_contacts(&state, &law, Some(&pool), |i, j, _| {
+                (i % 2 == 1).then_some((i, j))
+            })
+            .unwrap();
+        let expected: Vec<_> = serial
+            .iter()
+            .filter(|c| c.0 % 2 == 1)
+            .map(|c| (c.0, c.1))
+            .collect();
+        assert_eq!(odd, expected);
         // A non-finite value is reported with its index, by either.
         state.theta[n - 5] = f64::NAN;
         let e = many.forces(&state, &law, Some(&pool), &mut f2).unwrap_err();

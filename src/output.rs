@@ -309,6 +309,9 @@ pub fn write_frame_files(
     let result = (|| -> Result<(), String> {
         out.observables.write_row(&record.columns)?;
         out.observables.flush()?;
+        // In order of birth: a step that passed several division times
+        // divides its cells in query order, each as of its own time.
+        births.0.sort_by(|a, b| a.born.total_cmp(&b.born));
         for b in births.0.drain(..) {
             let parent = b.parent.map(|p| p.to_string()).unwrap_or_default();
             out.lineage.write_line(&format!(

@@ -957,6 +957,16 @@ fn the_lineage_tree_is_the_same_for_every_method() {
         ids(&runs[6]),
         "the adaptive-backward-euler tree differs"
     );
+    // Rows in order of birth, though one of its steps passes several.
+    let born: Vec<f64> = runs[6]
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(3).unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        born.windows(2).all(|w| w[0] <= w[1]),
+        "lineage.csv out of order"
+    );
     // Its steps end anywhere between divisions, yet every birth time is the
     // exact division time that the landing adaptive-rkc run records.
     let (exact, implicit) = (births(&runs[5]), births(&runs[6]));
