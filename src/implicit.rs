@@ -10,29 +10,35 @@
 //! R(q) = D (q − q_n) / h − F(q) = 0        (lengths at t_n + h: growth is linear)
 //! ```
 //!
-//! for `q_{n+1}`: the minimum of `|q − q_n|²_D / (2h) + U(q)`. The step is
-//! unconditionally stable, so its size is set by accuracy (how fast the
-//! colony's growth changes the contacts), not by the stiffness of the
-//! contacts, which limits every explicit method (MODEL.md §4).
+//! for `q_{n+1}` (for a conservative law, the minimum of
+//! `|q − q_n|²_D / (2h) + U(q)`). The step is stable at any size, so its
+//! size is set by accuracy and by Newton's convergence, not by the contacts'
+//! stiffness, which limits every explicit method (MODEL.md §4).
 //!
-//! `R = 0` is solved by Newton's method with the Gauss–Newton Jacobian
-//! `D/h + Σ_c k_c g_c g_cᵀ`: for each contact `c` of overlap `h_c`, `g_c` is
-//! the gradient of the overlap with respect to the two cells' coordinates
-//! (the normal and the two lever arms) and `k_c = 1.5 F0 √(d h_c)` the Hertz
-//! stiffness. The matrix is symmetric positive definite (it leaves out the
-//! contacts' negative geometric stiffness, which only slows Newton down), so
-//! each Newton correction is found by conjugate gradients with the Jacobi
-//! (block-diagonal) preconditioner, in a fixed order: the result is the same
-//! for any number of threads.
+//! `R = 0` is solved by Newton's method. Its Jacobian is `D/h + Σ_c K_c`,
+//! with `K_c` the contact law's own derivative for contact `c`, by central
+//! differences (`linearize_pair`), symmetrized and projected onto its
+//! positive semi-definite part (`psd_part`): the negative stiffness of a
+//! compressed contact and the law's non-conservative part (the near-parallel
+//! rule) would make the matrix indefinite at long steps. Each correction is
+//! found by conjugate gradients with the 3×3 block-Jacobi preconditioner; a
+//! per-cell trust region and a halving of a cell's corrections when they
+//! turn back (the law's kinks) keep the iteration from diverging. The
+//! contacts are linearized on the pool in fixed chunks and the solve runs in
+//! a fixed order, so the result is the same for any number of threads.
 //!
 //! With a tolerance, the step size is adaptive: the local error of backward
-//! Euler, `h/2 |q̇_{n+1} − q̇_n|`, is measured at rod points (`|Δr| + |Δθ| l/2`
-//! per cell), reduced by the root mean square over the cells, and kept below
-//! the tolerance; a step above it, one whose Newton iteration does not
-//! converge, or one that breaks the guard's move limit is rejected and
-//! retried smaller. Steps end on output frames but not at divisions: a cell
-//! that passed its division length during a step divides at the step's end
-//! as if at its exact division time ([`crate::growth::divide_cells`]).
+//! Euler, `h²/(h + h_prev) |q̇_{n+1} − q̇_n|` from the velocities of this step
+//! and the last, is measured at rod points (`|Δr| + |Δθ| (l − d)/2` per
+//! cell: a round cell's angle moves no point of it), reduced by the root
+//! mean square over the cells, and kept below the tolerance. A cell that
+//! divided at the last step's end is left out (the division is a
+//! discontinuity of its motion). A step above the tolerance, one whose
+//! Newton iteration does not converge, or one that breaks the guard's move
+//! limit is rejected and retried smaller. Steps end on output frames but
+//! not at divisions: a cell that passed its division length during a step
+//! divides at the step's end as of its exact division time
+//! ([`crate::growth::as_of_division`]).
 
 use crate::integrate::{Dynamics, StepError, StepReport, Stepper, motion};
 use crate::mechanics::{ContactLaw, contact};
