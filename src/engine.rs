@@ -346,6 +346,14 @@ pub fn integrate_cells(
     // Loud failure: the state of a step that broke a limit is not written
     // back, so every file keeps finite, sane values.
     let remedy = |what: String| {
+        if stepper.0.is_implicit() {
+            return format!(
+                "the step broke the guard: {what} in step {} ({} at dt = {}). Backward Euler is stable at any step; the guard limits how far one step may move a cell. Remedy: a smaller dt, a larger guard limit, or adaptive-backward-euler (which retries such a step smaller)",
+                clock.step + 1,
+                stepper.0.name(),
+                report.dt
+            );
+        }
         format!(
             "the run is unstable: {what} in step {} ({} at dt = {}). Remedy: a smaller stepper dt (forward Euler is stable below about 2 / (1.5 F0 √(d h) / (ζ l)) for overlap h and length l; the paper uses 0.005)",
             clock.step + 1,

@@ -636,6 +636,10 @@ impl Stepper for BackwardEuler {
         false
     }
 
+    fn is_implicit(&self) -> bool {
+        true
+    }
+
     fn step(
         &mut self,
         state: &mut CellState,

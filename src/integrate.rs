@@ -186,6 +186,11 @@ pub trait Stepper: Send + Sync + 'static {
     fn lands_on_divisions(&self) -> bool {
         true
     }
+    /// Whether the method is implicit (stable at any step): a step that
+    /// breaks the guard is then not a sign of instability.
+    fn is_implicit(&self) -> bool {
+        false
+    }
     /// Advance `state` by one step of at most `max_dt`.
     fn step(
         &mut self,

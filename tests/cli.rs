@@ -831,6 +831,22 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
         .to_string();
     let n: u64 = last.split(',').nth(3).unwrap().parse().unwrap();
     assert!(n >= SMOKE_STOP_CELLS, "rkc run stopped early: {last}");
+    // Backward Euler at the same step is stable and completes too; at four
+    // times the step its moves break the guard, and it says that this is
+    // the guard's limit, not an instability.
+    let out = dir.path().join("implicit");
+    let o = run_smoke(&out, &["--stepper", "backward-euler", "--dt", "0.5"]);
+    assert_success(&o, "backward-euler at dt = 0.5");
+    let o = run_smoke(
+        &dir.path().join("implicit2"),
+        &["--stepper", "backward-euler", "--dt", "2"],
+    );
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(3), "stderr:\n{err}");
+    assert!(
+        err.contains("guard") && err.contains("stable at any step") && !err.contains("unstable"),
+        "{err}"
+    );
     // The adaptive method, started at the same step, shrinks it and completes.
     let out = dir.path().join("adaptive");
     let o = run_smoke(
