@@ -140,8 +140,9 @@ pub enum StepperSpec {
         dt: f64,
     },
     /// Backward Euler with step-size control: each step's local error
-    /// `h/2 |q̇_{n+1} − q̇_n|`, at rod points in `d`, root mean square over the
-    /// cells, is kept below `tolerance`; a step above it, one whose Newton
+    /// `h²/(h + h_prev) |q̇_{n+1} − q̇_n|` (this step's and the last one's
+    /// velocities), at rod points in `d`, root mean square over the cells,
+    /// is kept below `tolerance`; a step above it, one whose Newton
     /// iteration fails or one that breaks the guard's move limit is
     /// rejected and retried smaller. Steps end on output frames, not at
     /// divisions (cells divide as of their exact division time).
