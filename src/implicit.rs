@@ -725,16 +725,9 @@ impl Stepper for BackwardEuler {
                     max_move,
                 });
             }
+            // A fixed step is accepted whenever Newton converged (a move past
+            // the guard's limit is the engine's to report); here it did not.
             if self.tolerance.is_none() {
-                if converged {
-                    // The guard's limit: the engine stops the run with its remedy.
-                    return Ok(StepReport {
-                        dt: h,
-                        evaluations: dynamics.evaluations,
-                        rejected,
-                        max_move,
-                    });
-                }
                 return Err(StepError::new(format!(
                     "Newton's method did not converge in {} corrections at dt = {h} (backward-euler, fixed step). Remedy: a smaller dt, or adaptive-backward-euler",
                     self.max_newton
