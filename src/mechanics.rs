@@ -237,10 +237,23 @@ pub fn for_each_contact_in(
     source: &[u32],
     partners: Partners<'_>,
     law: &ContactLaw,
+    f: impl FnMut(usize, usize, Contact),
+) {
+    for_each_contact_from(rods, source, &partners, law, 0..rods.len(), f);
+}
+
+/// [`for_each_contact_in`] for the pairs whose first rod (in sorted order)
+/// is in `first`: a fixed chunk of the visit, for passes on the pool.
+pub fn for_each_contact_from(
+    rods: &[Rod],
+    source: &[u32],
+    partners: &Partners<'_>,
+    law: &ContactLaw,
+    first: std::ops::Range<usize>,
     mut f: impl FnMut(usize, usize, Contact),
 ) {
     let mut near = Vec::new();
-    for k in 0..rods.len() {
+    for k in first {
         for &m in partners.of(k, &mut near) {
             if let Some(c) = contact(&rods[k], &rods[m as usize], law) {
                 f(source[k] as usize, source[m as usize] as usize, c);

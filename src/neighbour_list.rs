@@ -11,7 +11,8 @@
 
 use crate::contact_batch::PairBatch;
 use crate::mechanics::{
-    Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_in, pool_for,
+    Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
+    for_each_contact_in, pool_for,
 };
 use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod};
 use crate::parallel::{PASS_CHUNK, map_items};
@@ -257,15 +258,10 @@ impl NeighbourList {
         let chunks = (0..n.div_ceil(KERNEL_CHUNK))
             .map(|c| c * KERNEL_CHUNK..((c + 1) * KERNEL_CHUNK).min(n));
         let parts = map_items(pool_for(pool, n), chunks, |range| {
-            let mut near = Vec::new();
             let mut out = Vec::new();
-            for k in range {
-                for &m in partners.of(k, &mut near) {
-                    if let Some(c) = crate::mechanics::contact(&rods[k], &rods[m as usize], law) {
-                        out.extend(f(source[k] as usize, source[m as usize] as usize, c));
-                    }
-                }
-            }
+            for_each_contact_from(rods, source, &partners, law, range, |i, j, c| {
+                out.extend(f(i, j, c))
+            });
             out
         });
         Ok(parts.into_iter().flatten().collect())
