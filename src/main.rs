@@ -3,7 +3,7 @@
 use clap::Parser;
 use colony::engine::InterruptFlag;
 use colony::run::{Overrides, RunError, RunOptions, run};
-use colony::scenario::Scenario;
+use colony::scenario::{Scenario, StepperSpec};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::Ordering;
@@ -55,7 +55,7 @@ struct Cli {
     /// backward-euler (implicit Euler solved by Newton's method with conjugate
     /// gradients, fixed step, stable at any step) or adaptive-backward-euler (the
     /// same with a local error estimate, step-size control and rejection).
-    #[arg(long, value_name = "NAME", value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc", "backward-euler", "adaptive-backward-euler"])]
+    #[arg(long, value_name = "NAME", value_parser = stepper_names())]
     stepper: Option<String>,
     /// Step size in time units (the paper's is 0.005; the first step of an
     /// adaptive method), replacing the file's.
@@ -170,7 +170,7 @@ enum Command {
         reference_dt: Option<f64>,
         /// Methods of the ladder, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
-              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc", "backward-euler", "adaptive-backward-euler"])]
+              value_parser = stepper_names())]
         methods: Vec<String>,
         /// Steps of euler [default: 1, 2, 4, 8 × the scenario's].
         #[arg(long, value_delimiter = ',', value_name = "DTS")]
@@ -223,7 +223,7 @@ enum Command {
         sizes: Vec<usize>,
         /// Methods, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
-              value_parser = ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc", "backward-euler", "adaptive-backward-euler"])]
+              value_parser = stepper_names())]
         methods: Vec<String>,
         /// Steps of each probe.
         #[arg(long, default_value_t = 100, value_name = "N")]
@@ -448,6 +448,12 @@ impl Look {
             range,
         })
     }
+}
+
+/// The stepper names `--stepper`, `--methods` and their lists accept: those
+/// of [`StepperSpec::NAMES`].
+fn stepper_names() -> clap::builder::PossibleValuesParser {
+    clap::builder::PossibleValuesParser::new(StepperSpec::NAMES.map(|(name, _)| name))
 }
 
 fn main() -> ExitCode {
@@ -733,10 +739,9 @@ struct AccuracyArgs<'a> {
     reference: &'a str,
     reference_dt: Option<f64>,
     methods: &'a [String],
-    /// Steps of euler, heun, rkc, tolerances of adaptive-heun and
-    /// adaptive-rkc, steps of backward-euler and tolerances of
-    /// adaptive-backward-euler.
-    lists: [&'a Vec<f64>; 7],
+    /// Per stepper of `StepperSpec::NAMES`, in its order: the steps of a
+    /// fixed-step method, the tolerances of an adaptive one.
+    lists: [&'a Vec<f64>; StepperSpec::NAMES.len()],
     /// Run the adaptive-rkc rungs with the max error norm.
     rkc_max_norm: bool,
     threads: Option<u32>,
@@ -751,18 +756,8 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
         .into_iter()
         .filter(|r| a.methods.contains(&r.method))
         .collect();
-    for (method, list) in [
-        "euler",
-        "heun",
-        "rkc",
-        "adaptive-heun",
-        "adaptive-rkc",
-        "backward-euler",
-        "adaptive-backward-euler",
-    ]
-    .iter()
-    .zip(a.lists)
-    {
+    // `lists` is in the order of StepperSpec::NAMES.
+    for (method, list) in StepperSpec::NAMES.iter().map(|(n, _)| n).zip(a.lists) {
         if list.is_empty() {
             continue;
         }
