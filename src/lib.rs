@@ -32,6 +32,7 @@ pub mod run;
 pub mod scenario;
 pub mod stability;
 pub mod sweep;
+pub mod trig;
 
 /// Scenario plugins. They live in the top-level `plugins/` folder so that the
 /// engine (everything else in this crate) visibly does not depend on them:

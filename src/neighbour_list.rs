@@ -14,7 +14,7 @@ use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
     for_each_contact_in, pool_for,
 };
-use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod};
+use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod, fill_rods};
 use crate::parallel::{PASS_CHUNK, map_items};
 use bevy_ecs::prelude::*;
 use bevy_tasks::TaskPool;
@@ -203,10 +203,7 @@ impl NeighbourList {
             .chunks_mut(PASS_CHUNK)
             .zip(source.chunks(PASS_CHUNK));
         map_items(pool_for(pool, n), items, |(rods, source)| {
-            for (rod, &i) in rods.iter_mut().zip(source) {
-                let i = i as usize;
-                *rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
-            }
+            fill_rods(rods, |k| source[k] as usize, state, width);
         });
         Ok(())
     }

@@ -88,15 +88,48 @@ pub struct Rod {
 }
 
 impl Rod {
-    /// The rod of a cell of length `l` at `c` with angle `theta`, for width `d`.
+    /// The rod of a cell of length `l` at `c` with angle `theta`, for width
+    /// `d` (the axis by [`crate::trig::sin_cos`], the same bits as
+    /// [`fill_rods`] gives).
     #[inline]
     pub fn new(c: DVec2, theta: f64, l: f64, d: f64) -> Self {
-        let (s, co) = theta.sin_cos();
+        let (s, co) = crate::trig::sin_cos(theta);
+        Self::with_axis(c, DVec2::new(co, s), l, d)
+    }
+
+    /// The rod with unit axis `u`.
+    #[inline(always)]
+    fn with_axis(c: DVec2, u: DVec2, l: f64, d: f64) -> Self {
         Self {
             c,
-            u: DVec2::new(co, s),
+            u,
             h: 0.5 * (l - d).max(0.0),
             l,
+        }
+    }
+}
+
+/// `rods[k] = Rod::new(..)` of cell `cell(k)` of `state`, bit for bit, with
+/// the axes' sines and cosines computed a batch at a time in vector lanes
+/// ([`crate::trig::sin_cos_slice`]).
+#[inline]
+pub fn fill_rods(rods: &mut [Rod], cell: impl Fn(usize) -> usize, state: &CellState, width: f64) {
+    const BATCH: usize = 256;
+    let (mut theta, mut sin, mut cos) = ([0.0; BATCH], [0.0; BATCH], [0.0; BATCH]);
+    for (b, rods) in rods.chunks_mut(BATCH).enumerate() {
+        let m = rods.len();
+        for (j, theta) in theta[..m].iter_mut().enumerate() {
+            *theta = state.theta[cell(b * BATCH + j)];
+        }
+        crate::trig::sin_cos_slice(&theta[..m], &mut sin[..m], &mut cos[..m]);
+        for (j, rod) in rods.iter_mut().enumerate() {
+            let i = cell(b * BATCH + j);
+            *rod = Rod::with_axis(
+                state.pos[i],
+                DVec2::new(cos[j], sin[j]),
+                state.len[i],
+                width,
+            );
         }
     }
 }
@@ -253,12 +286,13 @@ impl NeighbourGrid {
             let c = self.scratch_cell[i] as usize;
             let k = cursor[c] as usize;
             cursor[c] += 1;
-            let rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+            self.source[k] = i as u32;
+        }
+        fill_rods(&mut self.rods, |k| self.source[k] as usize, state, width);
+        for (k, rod) in self.rods.iter().enumerate() {
             self.cx[k] = rod.c.x;
             self.cy[k] = rod.c.y;
             self.radius[k] = rod.h + 0.5 * (width + margin);
-            self.rods[k] = rod;
-            self.source[k] = i as u32;
         }
         Ok(())
     }
