@@ -134,6 +134,14 @@ pub fn fill_rods(rods: &mut [Rod], cell: impl Fn(usize) -> usize, state: &CellSt
     }
 }
 
+/// Columns per strip of the grid's order: the rods are sorted by vertical
+/// strips of this many grid columns, then by row, then by column. A rod's
+/// partners then lie a strip row's worth of rods away in the sorted order
+/// (about 16 × 1.5 rods at the paper's density), not a whole row's (which
+/// grows as √N): the force kernel's partner rods stay in the L1 cache, and
+/// most reactions stay inside the kernel's chunk.
+pub const STRIP: usize = 16;
+
 /// Largest number of grid cells the grid may allocate; a colony spread wider
 /// than this (cells flung far apart by an unstable step) is an error.
 pub const MAX_GRID_CELLS: usize = 1 << 26;
@@ -181,7 +189,8 @@ pub struct NeighbourGrid {
     pub radius: Vec<f64>,
     /// Packed index (into [`CellState`]) of each sorted rod.
     pub source: Vec<u32>,
-    /// `cell_start[c]..cell_start[c + 1]` are the sorted rods in grid cell `c`.
+    /// `cell_start[c]..cell_start[c + 1]` are the sorted rods in grid cell
+    /// `c` (numbered by [`Self::cell_index`]).
     pub cell_start: Vec<u32>,
     /// Grid columns.
     pub nx: usize,
@@ -252,7 +261,9 @@ impl NeighbourGrid {
         let span = hi - lo;
         let nx = (span.x / size).floor() as usize + 1;
         let ny = (span.y / size).floor() as usize + 1;
-        if nx.saturating_mul(ny) > MAX_GRID_CELLS {
+        let strips = nx.div_ceil(STRIP);
+        let cells = strips.saturating_mul(STRIP).saturating_mul(ny);
+        if cells > MAX_GRID_CELLS {
             return Err(GridError::TooSpread {
                 width: span.x,
                 height: span.y,
@@ -264,15 +275,15 @@ impl NeighbourGrid {
         self.origin = lo;
         self.width = width;
         let inv = 1.0 / size;
-        self.cell_start.resize(nx * ny + 1, 0);
+        self.cell_start.resize(cells + 1, 0);
         for &p in &state.pos {
             let cx = (((p.x - lo.x) * inv) as usize).min(nx - 1);
             let cy = (((p.y - lo.y) * inv) as usize).min(ny - 1);
-            let c = (cy * nx + cx) as u32;
+            let c = self.cell_index(cx, cy) as u32;
             self.scratch_cell.push(c);
             self.cell_start[c as usize + 1] += 1;
         }
-        for c in 0..nx * ny {
+        for c in 0..cells {
             self.cell_start[c + 1] += self.cell_start[c];
         }
         self.rods.resize(n, Rod::default());
@@ -281,7 +292,7 @@ impl NeighbourGrid {
         self.radius.resize(n, 0.0);
         self.source.resize(n, 0);
         // Fill with a running cursor per cell (reuse the start array shifted by one).
-        let mut cursor: Vec<u32> = self.cell_start[..nx * ny].to_vec();
+        let mut cursor: Vec<u32> = self.cell_start[..cells].to_vec();
         for i in 0..n {
             let c = self.scratch_cell[i] as usize;
             let k = cursor[c] as usize;
@@ -297,11 +308,11 @@ impl NeighbourGrid {
         Ok(())
     }
 
-    /// Call `f(a, b)` for each row of the block of grid cells covering
-    /// sorted rod `i`'s reach `h_i + hmax + d`: the rods `a..b` (in sorted
-    /// order) have their centres in that row's part of the block. Rows go
-    /// bottom to top, so the candidates come in a fixed order; `i` itself is
-    /// among them.
+    /// Call `f(a, b)` for each strip and row of the block of grid cells
+    /// covering sorted rod `i`'s reach `h_i + hmax + d`: the rods `a..b` (in
+    /// sorted order) have their centres in that row's part of the block in
+    /// that strip. Strips go left to right and rows bottom to top, so the
+    /// candidates come in a fixed order, ascending; `i` itself is among them.
     #[inline]
     pub fn for_each_candidate_run(&self, i: usize, mut f: impl FnMut(usize, usize)) {
         let rod = &self.rods[i];
@@ -313,12 +324,24 @@ impl NeighbourGrid {
         let x1 = cell(rel.x + reach, self.nx);
         let y0 = cell(rel.y - reach, self.ny);
         let y1 = cell(rel.y + reach, self.ny);
-        for y in y0..=y1 {
-            // Cells x0..=x1 of one row are contiguous in the sorted order.
-            let a = self.cell_start[y * self.nx + x0] as usize;
-            let b = self.cell_start[y * self.nx + x1 + 1] as usize;
-            f(a, b);
+        for strip in x0 / STRIP..=x1 / STRIP {
+            // The block's columns in this strip, of one row, are contiguous
+            // in the sorted order.
+            let (from, to) = (x0.max(strip * STRIP), x1.min(strip * STRIP + STRIP - 1));
+            for y in y0..=y1 {
+                let a = self.cell_start[self.cell_index(from, y)] as usize;
+                let b = self.cell_start[self.cell_index(to, y) + 1] as usize;
+                f(a, b);
+            }
         }
+    }
+
+    /// Number of grid cell (`cx`, `cy`) in the sorted order: by strip of
+    /// [`STRIP`] columns, then row, then column. The last strip is padded
+    /// with empty columns.
+    #[inline(always)]
+    pub fn cell_index(&self, cx: usize, cy: usize) -> usize {
+        (cx / STRIP * self.ny + cy) * STRIP + cx % STRIP
     }
 
     /// Collect every sorted rod `m != i`, `m >= first`, whose centre is
