@@ -15,7 +15,7 @@ use crate::growth::{SimClock, SimFailure, divide_cells};
 use crate::integrate::{ActiveStepper, Dynamics};
 use crate::mechanics::{ContactForces, ContactLaw};
 use crate::neighbour_list::NeighbourList;
-use crate::neighbours::{CellState, NeighbourGrid};
+use crate::neighbours::CellState;
 use crate::params::Physics;
 use bevy_app::{App, Plugin};
 use bevy_ecs::prelude::*;
@@ -198,13 +198,13 @@ pub struct FrameInfo {
     pub last: bool,
 }
 
-/// The frame's cells, packed, with a grid over them, for every measurement of the frame.
+/// The frame's cells, packed, with what every measurement of the frame
+/// uses. (The grid that finds the contacts lives only for that search: at
+/// 10⁵ cells it is 7.6 MB, which the periphery's triangulation can use.)
 #[derive(Resource, Default)]
 pub struct FrameCells {
     /// Packed cells in ECS order.
     pub state: CellState,
-    /// Grid over them.
-    pub grid: NeighbourGrid,
     /// Counts, area, centre of mass and radius.
     pub shape: crate::measure::ColonyShape,
     /// Contacting pairs and overlaps.
@@ -470,21 +470,19 @@ pub fn write_frame(world: &mut World, last: bool) {
     world.run_schedule(Observe);
 }
 
-/// Pack the frame's cells and build a grid over them.
+/// Pack the frame's cells and find their shape and contacts.
 pub fn pack_frame_cells(
     cells: PackQuery,
     mut frame: ResMut<FrameCells>,
-    physics: Res<Physics>,
     law: Res<Law>,
     populations: Res<crate::params::Populations>,
     mut failure: ResMut<SimFailure>,
 ) {
     let frame = &mut *frame;
     pack_cells(&cells, &mut frame.state);
-    if let Err(e) = frame.grid.rebuild(&frame.state, physics.width) {
+    if let Err(e) = crate::measure::fill_frame(frame, &law, populations.list.len()) {
         failure.0.get_or_insert(e.to_string());
     }
-    crate::measure::fill_frame(frame, &law, populations.list.len());
 }
 
 /// The engine: resources, the step schedule and the observe schedule.

@@ -21,9 +21,9 @@
 //!   peripheral at the first snapshot are excluded, and at most
 //!   `--bulk-sample` (1000) bulk cells are drawn at random.
 
-use crate::engine::FrameCells;
 use crate::measure::{
-    DEFAULT_ALPHA_RADIUS, boundary_distances, cell_radial_order, colony_shape, contacts, local_mean,
+    DEFAULT_ALPHA_RADIUS, boundary_distances, cell_radial_order, colony_shape, contacts_of,
+    local_mean,
 };
 use crate::mechanics::ContactLaw;
 use crate::neighbours::CellState;
@@ -203,18 +203,12 @@ fn read_frame(
         parents.push((id, parent));
         pops.push(pop);
     }
-    let mut frame = FrameCells {
-        state,
-        ..Default::default()
-    };
-    let s = &frame.state;
-    frame
-        .grid
-        .rebuild(s, d)
-        .map_err(|e| io(path, format!("cannot index the cells: {e}")))?;
+    let s = &state;
     let law = ContactLaw::new(d, 1.0);
+    let pairs = contacts_of(s, &law)
+        .map_err(|e| io(path, format!("cannot index the cells: {e}")))?
+        .pairs;
     let shape = colony_shape(s, d, names.len().max(1));
-    let pairs = contacts(&frame.grid, &law).pairs;
     let sr = local_mean(&cell_radial_order(&s.pos, &s.theta, shape.centre), &pairs);
     let tips = rod_tips(&s.pos, &s.theta, &s.len);
     let boundary = alpha_boundary_of(tips, r_alpha * d);

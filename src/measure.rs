@@ -20,7 +20,7 @@ use crate::correlation::correlation;
 use crate::engine::{FrameCells, FrameInfo, Law, add_measurement};
 use crate::growth::SimClock;
 use crate::mechanics::{ContactLaw, for_each_contact};
-use crate::neighbours::{CellState, NeighbourGrid};
+use crate::neighbours::{CellState, GridError, NeighbourGrid};
 use crate::nematic::nematic_field;
 use crate::output::{FrameRecord, Value};
 use crate::params::{Physics, Populations};
@@ -422,6 +422,14 @@ pub fn contacts(grid: &NeighbourGrid, law: &ContactLaw) -> Contacts {
         c.mean_overlap = sum / c.pairs.len() as f64;
     }
     c
+}
+
+/// The contacts of the cells of `state`, found with a grid that is dropped
+/// afterwards.
+pub fn contacts_of(state: &CellState, law: &ContactLaw) -> Result<Contacts, GridError> {
+    let mut grid = NeighbourGrid::default();
+    grid.rebuild(state, law.width)?;
+    Ok(contacts(&grid, law))
 }
 
 /// Pairs of cells whose centres are within `r` of each other, each once.
@@ -1029,9 +1037,10 @@ pub fn add_measurements(app: &mut App, spec: &MeasurementsSpec) {
 
 /// Everything [`FrameCells`] needs besides the packed state: used by the
 /// engine when it packs a frame.
-pub fn fill_frame(frame: &mut FrameCells, law: &Law, n_pops: usize) {
+pub fn fill_frame(frame: &mut FrameCells, law: &Law, n_pops: usize) -> Result<(), GridError> {
     frame.shape = colony_shape(&frame.state, law.0.width, n_pops);
-    frame.contacts = contacts(&frame.grid, &law.0);
+    frame.contacts = contacts_of(&frame.state, &law.0)?;
+    Ok(())
 }
 
 #[cfg(test)]

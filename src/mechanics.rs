@@ -487,9 +487,8 @@ impl ContactForces {
                 slot.1 += t;
             }
         }
-        self.force.clear();
+        // Every entry is written below (`source` is a permutation).
         self.force.resize(n, DVec2::ZERO);
-        self.torque.clear();
         self.torque.resize(n, 0.0);
         for (k, &(f, t)) in self.sorted.iter().enumerate() {
             let i = source[k] as usize;

@@ -64,6 +64,7 @@ impl CellState {
     }
 
     /// Append one cell.
+    #[inline]
     pub fn push(&mut self, entity: Entity, pos: DVec2, theta: f64, len: f64, rate: f64, pop: u16) {
         self.entity.push(entity);
         self.pos.push(pos);
