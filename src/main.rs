@@ -456,7 +456,29 @@ fn stepper_names() -> clap::builder::PossibleValuesParser {
     clap::builder::PossibleValuesParser::new(StepperSpec::NAMES.map(|(name, _)| name))
 }
 
+/// Buffers of 1 MiB or more are mapped from the system, and handed back to
+/// it when freed. glibc starts with that rule at 128 KiB, but raises the
+/// threshold to the size of every mapped buffer that is freed: once the ECS
+/// columns have grown a few times (each growth frees the old column) and a
+/// frame's measurements have freed their arrays, later buffers come from
+/// the heap, and freed ones stay resident. Fixing the threshold took peak
+/// RSS at 10⁵ cells with the paper's measurements from 106 to 94 MB
+/// (BENCHMARKS.md). 1 MiB rather than 128 KiB so that the neighbour list's
+/// rebuild scratch does not fault fresh pages at every rebuild up to about
+/// 20,000 cells. A `MALLOC_MMAP_THRESHOLD_` in the environment wins.
+fn map_large_buffers() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    if std::env::var_os("MALLOC_MMAP_THRESHOLD_").is_none() {
+        // SAFETY: mallopt only sets an allocator parameter; it is called
+        // before any other thread exists.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+        }
+    }
+}
+
 fn main() -> ExitCode {
+    map_large_buffers();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => {
