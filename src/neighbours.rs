@@ -179,7 +179,7 @@ impl std::fmt::Display for GridError {
 /// A uniform cell list over the rods, sized to the largest interaction range.
 #[derive(Resource, Default, Clone, Debug)]
 pub struct NeighbourGrid {
-    /// Rods sorted by grid cell (row-major), stable within a cell.
+    /// Rods sorted by grid cell (in [`NeighbourGrid::cell_index`] order), stable within a cell.
     pub rods: Vec<Rod>,
     /// Centre x of each sorted rod (a packed copy for the candidate scan).
     pub cx: Vec<f64>,
@@ -413,6 +413,41 @@ mod tests {
                     assert!(seen, "pair {i},{j} missed");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn fill_rods_gives_rod_new_bit_for_bit() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+        let mut state = CellState::default();
+        for _ in 0..1000 {
+            let p = DVec2::new(rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0));
+            let theta = rng.random_range(-300.0..300.0);
+            state.push(
+                Entity::PLACEHOLDER,
+                p,
+                theta,
+                rng.random_range(0.5..9.0),
+                0.0,
+                0,
+            );
+        }
+        // In a scrambled order, over more than one of its batches.
+        let order: Vec<usize> = (0..state.len()).map(|k| (k * 617) % state.len()).collect();
+        let mut rods = vec![Rod::default(); order.len()];
+        fill_rods(&mut rods, |k| order[k], &state, 1.0);
+        for (rod, &i) in rods.iter().zip(&order) {
+            let want = Rod::new(state.pos[i], state.theta[i], state.len[i], 1.0);
+            assert_eq!(
+                (rod.c, rod.u.x.to_bits(), rod.u.y.to_bits(), rod.h, rod.l),
+                (
+                    want.c,
+                    want.u.x.to_bits(),
+                    want.u.y.to_bits(),
+                    want.h,
+                    want.l
+                )
+            );
         }
     }
 
