@@ -4,14 +4,22 @@
 //! `C` in a bin is the mean of `σ_i σ_j` (+1 same population, −1 different)
 //! over all pairs of cells whose centre distance `r`, in units of the
 //! colony radius `R`, falls in the bin (bins of equal width on `[0, 1]`).
-//! Every pair is visited (`O(N²)`, about a second at 25,000 cells, which
-//! is why the measurement runs at snapshot frames by default); the counts
-//! are integers, so the result is exact and independent of the order.
+//! Every pair is visited (`O(N²)`, about a second at 25,000 cells on one
+//! thread, which is why the measurement runs at snapshot frames by
+//! default), the rows spread over the run's threads; the counts are
+//! integers, so the result is exact and the same for any number of threads.
+//! (A tree that counts far node pairs wholesale does not help here: the
+//! spread of distances between two nodes is their size, whatever their
+//! separation, so with the default 50 bins only nodes of about one cell fit
+//! in one bin.)
 //!
 //! The correlation length `λ` (in units of `R`) comes from a least-squares
 //! fit of `ln C = c₀ − (r/R)/λ` over the bins whose centres lie in the fit
 //! range (the paper's `0.1 < r/R < 0.3`) and whose `C` is positive.
 
+use crate::mechanics::pool_for;
+use crate::parallel::map_items;
+use bevy_tasks::TaskPool;
 use glam::DVec2;
 
 /// `C(r/R)` of one frame.
@@ -59,22 +67,67 @@ impl Correlation {
 
 /// `C(r/R)` of cells at `pos` in populations `pop`, with `bins` bins on `[0, 1]`.
 pub fn correlation(pos: &[DVec2], pop: &[u16], radius: f64, bins: usize) -> Correlation {
-    let mut pairs = vec![0u64; bins];
-    let mut same = vec![0u64; bins];
-    if radius > 0.0 && bins > 0 {
-        let scale = bins as f64 / radius;
-        let limit = radius * radius;
-        for i in 0..pos.len() {
-            let (p, a) = (pos[i], pop[i]);
-            for j in i + 1..pos.len() {
-                let r2 = (pos[j] - p).length_squared();
-                if r2 < limit {
-                    let k = ((r2.sqrt() * scale) as usize).min(bins - 1);
-                    pairs[k] += 1;
-                    same[k] += u64::from(pop[j] == a);
-                }
+    correlation_on(pos, pop, radius, bins, None)
+}
+
+/// Rows of the pair count per work item: items pair a block of early rows
+/// (long) with one of late rows (short), so they cost about the same.
+const ROWS: usize = 256;
+
+/// [`correlation`] with its rows spread over `pool` (the same counts for
+/// any number of threads).
+pub fn correlation_on(
+    pos: &[DVec2],
+    pop: &[u16],
+    radius: f64,
+    bins: usize,
+    pool: Option<&TaskPool>,
+) -> Correlation {
+    let mut c = Correlation {
+        pairs: vec![0u64; bins],
+        same: vec![0u64; bins],
+    };
+    if !(radius > 0.0 && bins > 0) {
+        return c;
+    }
+    let n = pos.len();
+    let blocks = n.div_ceil(ROWS);
+    let items = (0..blocks.div_ceil(2)).map(|b| (b, blocks - 1 - b));
+    let parts = map_items(pool_for(pool, n), items, |(first, last)| {
+        let mut part = Correlation {
+            pairs: vec![0u64; bins],
+            same: vec![0u64; bins],
+        };
+        rows(pos, pop, radius, first, &mut part);
+        if last != first {
+            rows(pos, pop, radius, last, &mut part);
+        }
+        part
+    });
+    for part in parts {
+        for k in 0..bins {
+            c.pairs[k] += part.pairs[k];
+            c.same[k] += part.same[k];
+        }
+    }
+    c
+}
+
+/// The pairs `(i, j > i)` of the rows `i` of block `block` into `out`.
+fn rows(pos: &[DVec2], pop: &[u16], radius: f64, block: usize, out: &mut Correlation) {
+    let (pairs, same) = (&mut out.pairs[..], &mut out.same[..]);
+    let bins = pairs.len();
+    let scale = bins as f64 / radius;
+    let limit = radius * radius;
+    for i in block * ROWS..((block + 1) * ROWS).min(pos.len()) {
+        let (p, a) = (pos[i], pop[i]);
+        for (&q, &b) in pos[i + 1..].iter().zip(&pop[i + 1..]) {
+            let r2 = (q - p).length_squared();
+            if r2 < limit {
+                let k = ((r2.sqrt() * scale) as usize).min(bins - 1);
+                pairs[k] += 1;
+                same[k] += u64::from(b == a);
             }
         }
     }
-    Correlation { pairs, same }
 }

@@ -37,7 +37,7 @@ struct Cli {
     /// Run seed (replaces the file's `seed`).
     #[arg(long, value_name = "N")]
     seed: Option<u64>,
-    /// Threads for the force kernel [default: all cores]. Results do not depend on it.
+    /// Threads for the step and for the correlation measurement's pair count [default: all cores]. Results do not depend on it.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
     threads: Option<u32>,
     /// Stop at this many cells (replaces the file's stop condition; combine with --until-time for whichever comes first).

@@ -16,7 +16,7 @@
 //! | `nematic` | `nematic_order`, `defects_plus`, `defects_minus` | | `nematic/`, `defects/` |
 //! | `correlation` | `correlation_length`, `correlation_length_d` | | `correlation/` |
 
-use crate::correlation::correlation;
+use crate::correlation::correlation_on;
 use crate::engine::{FrameCells, FrameInfo, Law, add_measurement};
 use crate::growth::SimClock;
 use crate::mechanics::{ContactLaw, for_each_contact};
@@ -209,7 +209,8 @@ impl Default for NematicSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CorrelationSpec {
-    /// How often (default at snapshots: the pair count is `O(N²)`).
+    /// How often (default at snapshots: the pair count is `O(N²)`, 0.6 s at
+    /// 25,000 cells on two threads).
     pub at: Cadence,
     /// Bins on `r/R ∈ [0, 1]` (default 50).
     pub bins: usize,
@@ -974,6 +975,7 @@ fn nematic_system(
 
 fn correlation_system(
     spec: Res<ActiveMeasurements>,
+    workers: Res<crate::engine::Workers>,
     frame: Res<FrameCells>,
     info: Res<FrameInfo>,
     physics: Res<Physics>,
@@ -987,7 +989,7 @@ fn correlation_system(
     }
     let s = &frame.state;
     let radius = frame.shape.radius;
-    let c = correlation(&s.pos, &s.pop, radius, spec.bins);
+    let c = correlation_on(&s.pos, &s.pop, radius, spec.bins, workers.pool.as_ref());
     let lambda = c.length(spec.fit.0, spec.fit.1);
     record.push("correlation_length", lambda);
     record.push(

@@ -2,7 +2,7 @@
 #![allow(clippy::needless_range_loop)] // cells are indexed across several parallel arrays
 
 use bevy_ecs::entity::Entity;
-use colony::correlation::{Correlation, correlation};
+use colony::correlation::{Correlation, correlation, correlation_on};
 use colony::measure::{
     boundary_distances, cell_radial_order, colony_shape, contacts, local_heterozygosity,
     local_mean, means_by_population, periphery_fractions, radial_profile, tracer_depth,
@@ -397,6 +397,39 @@ fn a_plus_and_minus_half_pair_is_found_where_it_was_built() {
 }
 
 // ---------------------------------------------------------------- correlation
+
+#[test]
+fn correlation_counts_are_the_same_on_any_number_of_threads() {
+    // Enough cells for the pool (4,096) and for an odd number of row blocks.
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(8);
+    let pts: Vec<DVec2> = (0..5_000)
+        .map(|_| DVec2::new(rng.random::<f64>(), rng.random::<f64>()) * 80.0)
+        .collect();
+    let pop: Vec<u16> = (0..pts.len()).map(|_| rng.random_range(0..2u16)).collect();
+    let (radius, bins) = (50.0, 50);
+    let mut expected = Correlation {
+        pairs: vec![0; bins],
+        same: vec![0; bins],
+    };
+    for i in 0..pts.len() {
+        for j in i + 1..pts.len() {
+            let r = (pts[j] - pts[i]).length();
+            if r < radius {
+                let k = ((r * bins as f64 / radius) as usize).min(bins - 1);
+                expected.pairs[k] += 1;
+                expected.same[k] += u64::from(pop[i] == pop[j]);
+            }
+        }
+    }
+    assert_eq!(correlation(&pts, &pop, radius, bins), expected);
+    for threads in [2, 3] {
+        let pool = bevy_tasks::TaskPoolBuilder::new()
+            .num_threads(threads)
+            .build();
+        let c = correlation_on(&pts, &pop, radius, bins, Some(&pool));
+        assert_eq!(c, expected, "{threads} threads");
+    }
+}
 
 #[test]
 fn correlation_of_known_configurations() {
