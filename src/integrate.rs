@@ -229,7 +229,7 @@ pub fn euler_update(
             .chunks(PASS_CHUNK)
             .zip(forces.torque.chunks(PASS_CHUNK)),
     );
-    let pool = crate::mechanics::pool_for(dynamics.pool, n);
+    let pool = crate::mechanics::pool_for_pass(dynamics.pool, n);
     map_items(pool, items, |((pos, theta, len, rate), (f, t))| {
         let mut max_move: f64 = 0.0;
         for i in 0..pos.len() {
@@ -535,7 +535,7 @@ impl RkcStages {
             stage_slopes,
         } = self;
         let n = y0.len();
-        let pool = crate::mechanics::pool_for(dynamics.pool, n);
+        let pool = crate::mechanics::pool_for_pass(dynamics.pool, n);
         // Y1 = Y0 + μ̃1 h F0 (lengths follow at their own linear rate).
         let mu1 = b[1] * w1;
         prev2.clone_from(y0);

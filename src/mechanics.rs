@@ -322,6 +322,20 @@ pub fn pool_for(pool: Option<&TaskPool>, n: usize) -> Option<&TaskPool> {
     pool.filter(|_| n >= parallel_min_cells())
 }
 
+/// How many times [`parallel_min_cells`] a light pass over the cells (the
+/// list's check and rod fill, an Euler update, an RKC stage's combination:
+/// a few ns per cell) needs before it uses threads. Handing a pass to the
+/// pool costs 30–45 µs on the 2-vCPU machine (waking the worker), about what
+/// such a pass over 25,000 cells takes alone; the kernel, at 60 ns per
+/// cell, pays it back from 4,096 cells.
+pub const PASS_MIN_FACTOR: usize = 12;
+
+/// `pool` for a light pass over `n` cells: `None` below
+/// `PASS_MIN_FACTOR × parallel_min_cells()` (49,152 cells by default).
+pub fn pool_for_pass(pool: Option<&TaskPool>, n: usize) -> Option<&TaskPool> {
+    pool.filter(|_| n >= PASS_MIN_FACTOR.saturating_mul(parallel_min_cells()))
+}
+
 /// Where the force kernel finds each rod's partners: a scan of the grid,
 /// or a neighbour list (see [`crate::neighbour_list::NeighbourList`]).
 #[derive(Clone, Copy)]

@@ -12,7 +12,7 @@
 use crate::contact_batch::PairBatch;
 use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
-    for_each_contact_in, pool_for,
+    for_each_contact_in, pool_for, pool_for_pass,
 };
 use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod, fill_rods};
 use crate::parallel::{PASS_CHUNK, map_items};
@@ -82,7 +82,7 @@ impl NeighbourList {
         let limit = 0.5 * self.skin * width;
         let r = &self.reference;
         let starts = (0..n).step_by(PASS_CHUNK);
-        let parts = map_items(pool_for(pool, n), starts, |lo| {
+        let parts = map_items(pool_for_pass(pool, n), starts, |lo| {
             let mut valid = same_cells;
             for i in lo..(lo + PASS_CHUNK).min(n) {
                 let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
@@ -202,7 +202,7 @@ impl NeighbourList {
             .rods
             .chunks_mut(PASS_CHUNK)
             .zip(source.chunks(PASS_CHUNK));
-        map_items(pool_for(pool, n), items, |(rods, source)| {
+        map_items(pool_for_pass(pool, n), items, |(rods, source)| {
             fill_rods(rods, |k| source[k] as usize, state, width);
         });
         Ok(())
@@ -347,13 +347,16 @@ mod tests {
 
     #[test]
     fn threads_change_nothing_in_the_list_or_the_forces() {
-        // Large enough for the parallel passes (PARALLEL_MIN_CELLS) and
-        // several items of each.
-        let n = crate::mechanics::PARALLEL_MIN_CELLS + 3 * PASS_CHUNK;
+        // Large enough for the parallel kernel and the parallel light
+        // passes (PASS_MIN_FACTOR × PARALLEL_MIN_CELLS), and several items
+        // of each.
+        let n = crate::mechanics::PASS_MIN_FACTOR * crate::mechanics::PARALLEL_MIN_CELLS
+            + 3 * PASS_CHUNK;
+        let side = 180.0 * (n as f64 / 10_240.0).sqrt();
         let mut state = CellState::default();
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
         for _ in 0..n {
-            let p = DVec2::new(rng.random_range(0.0..180.0), rng.random_range(0.0..180.0));
+            let p = DVec2::new(rng.random_range(0.0..side), rng.random_range(0.0..side));
             state.push(
                 Entity::from_raw_u32(state.len() as u32 + 1).unwrap(),
                 p,
