@@ -32,6 +32,14 @@ pub struct Correlation {
 }
 
 impl Correlation {
+    /// No pairs in `bins` bins.
+    pub fn empty(bins: usize) -> Self {
+        Self {
+            pairs: vec![0; bins],
+            same: vec![0; bins],
+        }
+    }
+
     /// Number of bins.
     pub fn bins(&self) -> usize {
         self.pairs.len()
@@ -83,10 +91,7 @@ pub fn correlation_on(
     bins: usize,
     pool: Option<&TaskPool>,
 ) -> Correlation {
-    let mut c = Correlation {
-        pairs: vec![0u64; bins],
-        same: vec![0u64; bins],
-    };
+    let mut c = Correlation::empty(bins);
     if !(radius > 0.0 && bins > 0) {
         return c;
     }
@@ -94,10 +99,7 @@ pub fn correlation_on(
     let blocks = n.div_ceil(ROWS);
     let items = (0..blocks.div_ceil(2)).map(|b| (b, blocks - 1 - b));
     let parts = map_items(pool_for(pool, n), items, |(first, last)| {
-        let mut part = Correlation {
-            pairs: vec![0u64; bins],
-            same: vec![0u64; bins],
-        };
+        let mut part = Correlation::empty(bins);
         rows(pos, pop, radius, first, &mut part);
         if last != first {
             rows(pos, pop, radius, last, &mut part);

@@ -1041,6 +1041,8 @@ pub fn add_measurements(app: &mut App, spec: &MeasurementsSpec) {
 /// engine when it packs a frame.
 pub fn fill_frame(frame: &mut FrameCells, law: &Law, n_pops: usize) -> Result<(), GridError> {
     frame.shape = colony_shape(&frame.state, law.0.width, n_pops);
+    // A grid that cannot be built leaves no contacts, not the last frame's.
+    frame.contacts = Contacts::default();
     frame.contacts = contacts_of(&frame.state, &law.0)?;
     Ok(())
 }

@@ -407,10 +407,7 @@ fn correlation_counts_are_the_same_on_any_number_of_threads() {
         .collect();
     let pop: Vec<u16> = (0..pts.len()).map(|_| rng.random_range(0..2u16)).collect();
     let (radius, bins) = (50.0, 50);
-    let mut expected = Correlation {
-        pairs: vec![0; bins],
-        same: vec![0; bins],
-    };
+    let mut expected = Correlation::empty(bins);
     for i in 0..pts.len() {
         for j in i + 1..pts.len() {
             let r = (pts[j] - pts[i]).length();
