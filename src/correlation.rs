@@ -18,8 +18,8 @@
 //! range (the paper's `0.1 < r/R < 0.3`) and whose `C` is positive.
 
 use crate::mechanics::pool_for;
+use crate::parallel::Team;
 use crate::parallel::map_items;
-use bevy_tasks::TaskPool;
 use glam::DVec2;
 
 /// `C(r/R)` of one frame.
@@ -89,7 +89,7 @@ pub fn correlation_on(
     pop: &[u16],
     radius: f64,
     bins: usize,
-    pool: Option<&TaskPool>,
+    pool: Option<&Team>,
 ) -> Correlation {
     let mut c = Correlation::empty(bins);
     if !(radius > 0.0 && bins > 0) {

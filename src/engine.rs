@@ -13,16 +13,18 @@
 use crate::components::{GrowthRate, Length, Orientation, Population, Position};
 use crate::growth::{SimClock, SimFailure, divide_cells};
 use crate::integrate::{ActiveStepper, Dynamics};
+use crate::mechanics::pool_for;
 use crate::mechanics::{ContactForces, ContactLaw};
 use crate::neighbour_list::NeighbourList;
 use crate::neighbours::CellState;
+use crate::parallel::{PASS_CHUNK, Team, map_items};
 use crate::params::Physics;
 use bevy_app::{App, Plugin};
+use bevy_ecs::change_detection::ContiguousMut;
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::IntoScheduleConfigs;
 use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings, ScheduleLabel, SingleThreadedExecutor};
 use bevy_ecs::system::ScheduleSystem;
-use bevy_tasks::{TaskPool, TaskPoolBuilder};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -94,7 +96,7 @@ pub fn add_measurement<M>(app: &mut App, system: impl IntoScheduleConfigs<Schedu
 #[derive(Resource)]
 pub struct Workers {
     /// The pool; `None` when running on one thread.
-    pub pool: Option<TaskPool>,
+    pub pool: Option<Team>,
     /// Total threads, the calling thread included.
     pub threads: usize,
 }
@@ -103,12 +105,7 @@ impl Workers {
     /// Workers for `threads` threads in total (the calling thread helps, so the pool has one fewer).
     pub fn new(threads: usize) -> Self {
         let threads = threads.max(1);
-        let pool = (threads > 1).then(|| {
-            TaskPoolBuilder::new()
-                .num_threads(threads - 1)
-                .thread_name("colony-worker".into())
-                .build()
-        });
+        let pool = (threads > 1).then(|| Team::new(threads));
         Self { pool, threads }
     }
 }
@@ -229,12 +226,138 @@ pub type PackQuery<'w, 's> = Query<
     ),
 >;
 
-/// Pack every cell into `state` (ECS query order).
-pub fn pack_cells(cells: &PackQuery, state: &mut CellState) {
-    state.clear();
-    for (e, p, o, l, g, pop) in cells {
-        state.push(e, p.0, o.0, l.0, g.map_or(0.0, |g| g.0), pop.0);
+/// One table's cells as [`PackQuery`] reads them, a slice per component.
+type PackTable<'a> = (
+    &'a [Entity],
+    &'a [Position],
+    &'a [Orientation],
+    &'a [Length],
+    Option<&'a [GrowthRate]>,
+    &'a [Population],
+);
+
+/// Pack every cell into `state`, in ECS query order: table by table, each
+/// cut into ranges of [`PASS_CHUNK`] cells that `pool`'s threads copy (from
+/// 512 cells, see [`pool_for`]).
+pub fn pack_cells(cells: &PackQuery, state: &mut CellState, pool: Option<&Team>) {
+    let tables: Vec<PackTable> = cells
+        .contiguous_iter()
+        .expect("the packed components are stored in tables")
+        .collect();
+    let n = tables.iter().map(|t| t.0.len()).sum();
+    state.resize(n);
+    let mut rest = state.slices_mut();
+    let mut items = Vec::new();
+    for table in &tables {
+        let (mut here, tail) = rest.split_at(table.0.len());
+        rest = tail;
+        let mut from = 0;
+        while !here.is_empty() {
+            let size = PASS_CHUNK.min(here.len());
+            let (piece, tail) = here.split_at(size);
+            here = tail;
+            items.push((piece, table, from));
+            from += PASS_CHUNK;
+        }
     }
+    map_items(pool_for(pool, n), items, |(to, table, from)| {
+        let (entity, pos, theta, len, rate, pop) = table;
+        let range = from..from + to.len();
+        to.entity.copy_from_slice(&entity[range.clone()]);
+        for (x, p) in to.pos.iter_mut().zip(&pos[range.clone()]) {
+            *x = p.0;
+        }
+        for (x, o) in to.theta.iter_mut().zip(&theta[range.clone()]) {
+            *x = o.0;
+        }
+        for (x, l) in to.len.iter_mut().zip(&len[range.clone()]) {
+            *x = l.0;
+        }
+        match rate {
+            Some(rate) => {
+                for (x, g) in to.rate.iter_mut().zip(&rate[range.clone()]) {
+                    *x = g.0;
+                }
+            }
+            None => to.rate.fill(0.0),
+        }
+        for (x, p) in to.pop.iter_mut().zip(&pop[range]) {
+            *x = p.0;
+        }
+    });
+}
+
+/// The query [`integrate_cells`] writes the stepped state back through.
+type WriteBackQuery<'w, 's> = Query<
+    'w,
+    's,
+    (
+        Entity,
+        &'static mut Position,
+        &'static mut Orientation,
+        &'static mut Length,
+    ),
+>;
+
+/// Write the positions, angles and lengths of `state` back to the cells.
+/// The query visits cells in the order they were packed, so this copies
+/// ranges of cells (on `pool`'s threads from 512 cells); a mismatch (never
+/// expected) falls back to lookups.
+fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>) {
+    let mut packed = 0;
+    let mut in_order = true;
+    for (entity, ..) in cells
+        .contiguous_iter()
+        .expect("the stepped components are stored in tables")
+    {
+        let range = packed..packed + entity.len();
+        in_order &= state.entity.get(range.clone()) == Some(entity);
+        packed = range.end;
+    }
+    if !in_order || packed != state.len() {
+        for i in 0..state.len() {
+            if let Ok((_, mut p, mut o, mut l)) = cells.get_mut(state.entity[i]) {
+                p.0 = state.pos[i];
+                o.0 = state.theta[i];
+                l.0 = state.len[i];
+            }
+        }
+        return;
+    }
+    let mut items = Vec::new();
+    let mut from = 0;
+    for (_, pos, theta, len) in cells
+        .contiguous_iter_mut()
+        .expect("the stepped components are stored in tables")
+    {
+        // `split` marks the components changed, as writing through `Mut` does.
+        let (pos, theta, len) = (
+            ContiguousMut::split(pos).0,
+            ContiguousMut::split(theta).0,
+            ContiguousMut::split(len).0,
+        );
+        for ((pos, theta), len) in pos
+            .chunks_mut(PASS_CHUNK)
+            .zip(theta.chunks_mut(PASS_CHUNK))
+            .zip(len.chunks_mut(PASS_CHUNK))
+        {
+            let size = pos.len();
+            items.push((from, pos, theta, len));
+            from += size;
+        }
+    }
+    map_items(pool_for(pool, packed), items, |(from, pos, theta, len)| {
+        let range = from..from + pos.len();
+        for (p, x) in pos.iter_mut().zip(&state.pos[range.clone()]) {
+            p.0 = *x;
+        }
+        for (o, x) in theta.iter_mut().zip(&state.theta[range.clone()]) {
+            o.0 = *x;
+        }
+        for (l, x) in len.iter_mut().zip(&state.len[range]) {
+            l.0 = *x;
+        }
+    });
 }
 
 /// Pack the cells and bring the neighbour list up to date: it is rebuilt
@@ -250,7 +373,7 @@ pub fn rebuild_neighbour_grid(
     mut count: ResMut<CellCount>,
 ) {
     let start = Instant::now();
-    pack_cells(&cells, &mut state);
+    pack_cells(&cells, &mut state, workers.pool.as_ref());
     count.0 = state.len();
     if let Err(e) = list.update_on(&state, physics.width, workers.pool.as_ref()) {
         failure.0.get_or_insert(e.to_string());
@@ -312,7 +435,7 @@ pub fn integrate_cells(
     mut stepper: ResMut<ActiveStepper>,
     mut list: ResMut<NeighbourList>,
     mut clock: ResMut<SimClock>,
-    mut cells: Query<(Entity, &mut Position, &mut Orientation, &mut Length)>,
+    mut cells: WriteBackQuery,
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
     guard: Option<Res<StepGuard>>,
@@ -383,27 +506,7 @@ pub fn integrate_cells(
         )));
         return;
     }
-    // Write back. The query visits cells in the order they were packed, so
-    // this is a linear pass; a mismatch (never expected) falls back to lookups.
-    let mut in_order = true;
-    for (i, (e, mut p, mut o, mut l)) in cells.iter_mut().enumerate() {
-        if state.entity.get(i) != Some(&e) {
-            in_order = false;
-            break;
-        }
-        p.0 = state.pos[i];
-        o.0 = state.theta[i];
-        l.0 = state.len[i];
-    }
-    if !in_order {
-        for i in 0..state.len() {
-            if let Ok((_, mut p, mut o, mut l)) = cells.get_mut(state.entity[i]) {
-                p.0 = state.pos[i];
-                o.0 = state.theta[i];
-                l.0 = state.len[i];
-            }
-        }
-    }
+    write_back(&mut cells, &state, workers.pool.as_ref());
     clock.advance(report.dt);
     times.steps += 1;
     times.cell_steps += state.len() as u64;
@@ -479,7 +582,7 @@ pub fn pack_frame_cells(
     mut failure: ResMut<SimFailure>,
 ) {
     let frame = &mut *frame;
-    pack_cells(&cells, &mut frame.state);
+    pack_cells(&cells, &mut frame.state, None);
     if let Err(e) = crate::measure::fill_frame(frame, &law, populations.list.len()) {
         failure.0.get_or_insert(e.to_string());
     }

@@ -237,6 +237,20 @@ pub fn divide_cells(
     if failure.0.is_some() {
         return;
     }
+    // Most steps divide no cell: find that out from the lengths' slices
+    // (a few ns per cell less than the loop below, which wraps every cell's
+    // components for writing).
+    let due = cells
+        .contiguous_iter()
+        .expect("the growth components are stored in tables")
+        .any(|(_, _, len, _, pop, _)| {
+            len.iter()
+                .zip(pop)
+                .any(|(l, p)| l.0 >= populations.get(p.0).division_length)
+        });
+    if !due {
+        return;
+    }
     for (mut pos, theta, mut len, mut rate, pop, mut id) in &mut cells {
         let info = populations.get(pop.0);
         if len.0 < info.division_length {

@@ -9,10 +9,10 @@
 use crate::mechanics::{ContactForces, ContactLaw};
 use crate::neighbour_list::NeighbourList;
 use crate::neighbours::CellState;
+use crate::parallel::Team;
 use crate::parallel::{PASS_CHUNK, map_items};
 use crate::params::Physics;
 use bevy_ecs::prelude::*;
-use bevy_tasks::TaskPool;
 use glam::DVec2;
 
 /// What a stepper can use to evaluate the right-hand side during a step.
@@ -22,7 +22,7 @@ pub struct Dynamics<'a> {
     /// Contact law.
     pub law: &'a ContactLaw,
     /// Worker threads for the force kernel, if more than one.
-    pub pool: Option<&'a TaskPool>,
+    pub pool: Option<&'a Team>,
     /// Forces at the state at the start of the step.
     pub forces: &'a ContactForces,
     /// Force evaluations made so far in this step (the one at the start counts as 1).
@@ -37,7 +37,7 @@ impl<'a> Dynamics<'a> {
     pub fn new(
         physics: &'a Physics,
         law: &'a ContactLaw,
-        pool: Option<&'a TaskPool>,
+        pool: Option<&'a Team>,
         forces: &'a ContactForces,
     ) -> Self {
         Self {
@@ -229,7 +229,7 @@ pub fn euler_update(
             .chunks(PASS_CHUNK)
             .zip(forces.torque.chunks(PASS_CHUNK)),
     );
-    let pool = crate::mechanics::pool_for_pass(dynamics.pool, n);
+    let pool = crate::mechanics::pool_for(dynamics.pool, n);
     map_items(pool, items, |((pos, theta, len, rate), (f, t))| {
         let mut max_move: f64 = 0.0;
         for i in 0..pos.len() {
@@ -535,7 +535,7 @@ impl RkcStages {
             stage_slopes,
         } = self;
         let n = y0.len();
-        let pool = crate::mechanics::pool_for_pass(dynamics.pool, n);
+        let pool = crate::mechanics::pool_for(dynamics.pool, n);
         // Y1 = Y0 + μ̃1 h F0 (lengths follow at their own linear rate).
         let mu1 = b[1] * w1;
         prev2.clone_from(y0);

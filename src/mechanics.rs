@@ -17,8 +17,8 @@
 use crate::contact_batch::PairBatch;
 use crate::geometry::closest_points_segments;
 use crate::neighbours::{NeighbourGrid, Rod};
+use crate::parallel::{PASS_CHUNK, Team};
 use bevy_ecs::prelude::*;
-use bevy_tasks::TaskPool;
 use glam::DVec2;
 
 /// The contact law's constants, derived from [`crate::params::Physics`].
@@ -297,11 +297,12 @@ thread_local! {
 /// number of threads.
 pub const KERNEL_CHUNK: usize = 256;
 
-/// Smallest number of rods the force kernel spreads across threads. With
-/// the neighbour list a 1,000-cell step is ~0.1 ms and a second thread made
-/// it slower (8.2e6 against 9.7e6 cell-steps/s, BENCHMARKS.md); below this
-/// size the kernel stays on the calling thread.
-pub const PARALLEL_MIN_CELLS: usize = 16 * KERNEL_CHUNK;
+/// Smallest number of rods the force kernel (and the light passes, see
+/// [`pool_for`]) spreads across threads. On a [`Team`] a forward-Euler step
+/// of 516 cells ran 1.18× faster on two threads than on one, and one of 270
+/// cells 0.94× (BENCHMARKS.md, "Session 9"); below this size everything
+/// stays on the calling thread. (bevy_tasks' pool needed 4,096.)
+pub const PARALLEL_MIN_CELLS: usize = 2 * KERNEL_CHUNK;
 
 /// The size from which the kernel uses threads: `COLONY_PARALLEL_MIN_CELLS`
 /// if set (tests use it to run the parallel path on small colonies), else
@@ -317,23 +318,15 @@ pub fn parallel_min_cells() -> usize {
 }
 
 /// `pool` for a pass over `n` cells: `None` below [`parallel_min_cells`],
-/// where a second thread costs more than it saves.
-pub fn pool_for(pool: Option<&TaskPool>, n: usize) -> Option<&TaskPool> {
+/// where a second thread costs more than it saves. The kernel and the
+/// light passes (packing, the list's check and rod fill, an Euler update,
+/// an RKC stage's combination, the write-back) share it: on a [`Team`] a
+/// hand-over costs about a microsecond, so a light pass of a few ns per
+/// cell gains from about the same size as the kernel. (On bevy_tasks'
+/// pool, which wakes a sleeping thread for every pass, light passes needed
+/// 12 times as many cells.)
+pub fn pool_for(pool: Option<&Team>, n: usize) -> Option<&Team> {
     pool.filter(|_| n >= parallel_min_cells())
-}
-
-/// How many times [`parallel_min_cells`] a light pass over the cells (the
-/// list's check and rod fill, an Euler update, an RKC stage's combination:
-/// a few ns per cell) needs before it uses threads. Handing a pass to the
-/// pool costs 30–45 µs on the 2-vCPU machine (waking the worker), about what
-/// such a pass over 25,000 cells takes alone; the kernel, at 60 ns per
-/// cell, pays it back from 4,096 cells.
-pub const PASS_MIN_FACTOR: usize = 12;
-
-/// `pool` for a light pass over `n` cells: `None` below
-/// `PASS_MIN_FACTOR × parallel_min_cells()` (49,152 cells by default).
-pub fn pool_for_pass(pool: Option<&TaskPool>, n: usize) -> Option<&TaskPool> {
-    pool.filter(|_| n >= PASS_MIN_FACTOR.saturating_mul(parallel_min_cells()))
 }
 
 /// Where the force kernel finds each rod's partners: a scan of the grid,
@@ -386,6 +379,7 @@ fn chunk_contacts(
     scratch: &mut ChunkScratch,
 ) {
     let end = base + out.len();
+    out.fill((DVec2::ZERO, 0.0));
     let ChunkScratch {
         near,
         remote,
@@ -461,22 +455,24 @@ impl ContactForces {
     /// The result is bit-identical with or without a pool and for any
     /// number of threads: chunks are fixed, and reactions across chunks are
     /// added afterwards in chunk order.
-    pub fn compute(&mut self, grid: &NeighbourGrid, law: &ContactLaw, pool: Option<&TaskPool>) {
-        self.compute_with(&grid.rods, &grid.source, Partners::Grid(grid), law, pool);
+    pub fn compute(&mut self, grid: &NeighbourGrid, law: &ContactLaw, pool: Option<&Team>) {
+        let rank = ranks_of(&grid.source);
+        self.compute_with(&grid.rods, &rank, Partners::Grid(grid), law, pool);
     }
 
-    /// Evaluate the contacts of `rods` (in sorted order; `source` maps each
-    /// to its packed index) with the partners given by `partners`.
+    /// Evaluate the contacts of `rods` (in sorted order; `rank[i]` is the
+    /// sorted index of packed cell `i`, see [`ranks_of`]) with the partners
+    /// given by `partners`.
     pub fn compute_with(
         &mut self,
         rods: &[Rod],
-        source: &[u32],
+        rank: &[u32],
         partners: Partners<'_>,
         law: &ContactLaw,
-        pool: Option<&TaskPool>,
+        pool: Option<&Team>,
     ) {
         let n = rods.len();
-        self.sorted.clear();
+        // Each chunk zeroes its own part before adding into it.
         self.sorted.resize(n, (DVec2::ZERO, 0.0));
         let chunks = n.div_ceil(KERNEL_CHUNK);
         if self.chunks.len() < chunks {
@@ -501,15 +497,32 @@ impl ContactForces {
                 slot.1 += t;
             }
         }
-        // Every entry is written below (`source` is a permutation).
+        // Back to packed order: a gather through the ranks, so it splits
+        // into independent ranges of cells. Every entry is written (`rank`
+        // is a permutation).
         self.force.resize(n, DVec2::ZERO);
         self.torque.resize(n, 0.0);
-        for (k, &(f, t)) in self.sorted.iter().enumerate() {
-            let i = source[k] as usize;
-            self.force[i] = f;
-            self.torque[i] = t;
-        }
+        let sorted = &self.sorted;
+        let items = self
+            .force
+            .chunks_mut(PASS_CHUNK)
+            .zip(self.torque.chunks_mut(PASS_CHUNK))
+            .zip(rank.chunks(PASS_CHUNK));
+        crate::parallel::map_items(pool_for(pool, n), items, |((force, torque), rank)| {
+            for ((f, t), &k) in force.iter_mut().zip(torque.iter_mut()).zip(rank) {
+                (*f, *t) = sorted[k as usize];
+            }
+        });
     }
+}
+
+/// The inverse of a sorted order: `rank[source[k]] = k`.
+pub fn ranks_of(source: &[u32]) -> Vec<u32> {
+    let mut rank = vec![0u32; source.len()];
+    for (k, &i) in source.iter().enumerate() {
+        rank[i as usize] = k as u32;
+    }
+    rank
 }
 
 /// The exact two-rod law of MODEL.md, for the steppers' tests: two
@@ -855,9 +868,7 @@ mod tests {
         let mut serial = ContactForces::default();
         serial.compute(&grid, &law(), None);
         for threads in [2, 3, 4] {
-            let pool = bevy_tasks::TaskPoolBuilder::new()
-                .num_threads(threads - 1)
-                .build();
+            let pool = crate::parallel::Team::new(threads);
             let mut parallel = ContactForces::default();
             parallel.compute(&grid, &law(), Some(&pool));
             assert_eq!(serial.force, parallel.force);

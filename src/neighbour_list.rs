@@ -12,12 +12,12 @@
 use crate::contact_batch::PairBatch;
 use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
-    for_each_contact_in, pool_for, pool_for_pass,
+    for_each_contact_in, pool_for,
 };
 use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod, fill_rods};
+use crate::parallel::Team;
 use crate::parallel::{PASS_CHUNK, map_items};
 use bevy_ecs::prelude::*;
-use bevy_tasks::TaskPool;
 
 /// Default skin of the neighbour list, in `d`.
 pub const DEFAULT_SKIN: f64 = 0.2;
@@ -31,6 +31,8 @@ pub struct NeighbourList {
     pub rebuilds: u64,
     /// Packed index of each rod in the list's (the grid's sorted) order.
     source: Vec<u32>,
+    /// Sorted index of each packed cell (the inverse of `source`).
+    rank: Vec<u32>,
     /// The cells at the last rebuild, and their positions, angles and
     /// lengths: moves are measured from these.
     entities: Vec<Entity>,
@@ -61,6 +63,7 @@ impl NeighbourList {
             skin,
             rebuilds: 0,
             source: Vec::new(),
+            rank: Vec::new(),
             entities: Vec::new(),
             reference: Reference::default(),
             start: Vec::new(),
@@ -76,13 +79,13 @@ impl NeighbourList {
 
     /// One pass over `state`: `Err(i)` for the first cell `i` with a
     /// non-finite value, else whether the list is still valid for it.
-    fn check(&self, state: &CellState, width: f64, pool: Option<&TaskPool>) -> Result<bool, usize> {
+    fn check(&self, state: &CellState, width: f64, pool: Option<&Team>) -> Result<bool, usize> {
         let n = state.len();
         let same_cells = self.entities == state.entity && self.reference.pos.len() == n;
         let limit = 0.5 * self.skin * width;
         let r = &self.reference;
         let starts = (0..n).step_by(PASS_CHUNK);
-        let parts = map_items(pool_for_pass(pool, n), starts, |lo| {
+        let parts = map_items(pool_for(pool, n), starts, |lo| {
             let mut valid = same_cells;
             for i in lo..(lo + PASS_CHUNK).min(n) {
                 let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
@@ -116,7 +119,7 @@ impl NeighbourList {
         &mut self,
         state: &CellState,
         width: f64,
-        pool: Option<&TaskPool>,
+        pool: Option<&Team>,
     ) -> Result<(), GridError> {
         let margin = self.skin * width;
         // The grid lives only for the rebuild: between rebuilds the list
@@ -172,6 +175,7 @@ impl NeighbourList {
         }
         self.start.push(self.partners.len() as u32);
         self.source.clone_from(&grid.source);
+        self.rank = crate::mechanics::ranks_of(&self.source);
         self.rebuilds += 1;
         Ok(())
     }
@@ -187,7 +191,7 @@ impl NeighbourList {
         &mut self,
         state: &CellState,
         width: f64,
-        pool: Option<&TaskPool>,
+        pool: Option<&Team>,
     ) -> Result<(), GridError> {
         match self.check(state, width, pool) {
             Err(index) => return Err(GridError::NonFinite { index }),
@@ -202,7 +206,7 @@ impl NeighbourList {
             .rods
             .chunks_mut(PASS_CHUNK)
             .zip(source.chunks(PASS_CHUNK));
-        map_items(pool_for_pass(pool, n), items, |(rods, source)| {
+        map_items(pool_for(pool, n), items, |(rods, source)| {
             fill_rods(rods, |k| source[k] as usize, state, width);
         });
         Ok(())
@@ -218,7 +222,7 @@ impl NeighbourList {
         &mut self,
         state: &CellState,
         law: &ContactLaw,
-        pool: Option<&TaskPool>,
+        pool: Option<&Team>,
         out: &mut ContactForces,
     ) -> Result<(), GridError> {
         self.update_on(state, law.width, pool)?;
@@ -227,8 +231,8 @@ impl NeighbourList {
     }
 
     /// Contact forces of the state of the last [`Self::update`] into `out`.
-    pub fn evaluate(&self, law: &ContactLaw, pool: Option<&TaskPool>, out: &mut ContactForces) {
-        out.compute_with(&self.rods, &self.source, self.partners_list(), law, pool);
+    pub fn evaluate(&self, law: &ContactLaw, pool: Option<&Team>, out: &mut ContactForces) {
+        out.compute_with(&self.rods, &self.rank, self.partners_list(), law, pool);
     }
 
     fn partners_list(&self) -> Partners<'_> {
@@ -246,7 +250,7 @@ impl NeighbourList {
         &mut self,
         state: &CellState,
         law: &ContactLaw,
-        pool: Option<&TaskPool>,
+        pool: Option<&Team>,
         f: impl Fn(usize, usize, Contact) -> Option<T> + Sync,
     ) -> Result<Vec<T>, GridError> {
         self.update_on(state, law.width, pool)?;
@@ -347,11 +351,9 @@ mod tests {
 
     #[test]
     fn threads_change_nothing_in_the_list_or_the_forces() {
-        // Large enough for the parallel kernel and the parallel light
-        // passes (PASS_MIN_FACTOR × PARALLEL_MIN_CELLS), and several items
-        // of each.
-        let n = crate::mechanics::PASS_MIN_FACTOR * crate::mechanics::PARALLEL_MIN_CELLS
-            + 3 * PASS_CHUNK;
+        // Large enough for the parallel kernel and light passes, and
+        // several items of each.
+        let n = crate::mechanics::PARALLEL_MIN_CELLS + 3 * PASS_CHUNK;
         let side = 180.0 * (n as f64 / 10_240.0).sqrt();
         let mut state = CellState::default();
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
@@ -367,7 +369,7 @@ mod tests {
             );
         }
         let law = ContactLaw::new(1.0, 100.0);
-        let pool = bevy_tasks::TaskPoolBuilder::new().num_threads(2).build();
+        let pool = Team::new(3);
         let (mut one, mut many) = (NeighbourList::new(0.2), NeighbourList::new(0.2));
         let (mut f1, mut f2) = (ContactForces::default(), ContactForces::default());
         for round in 0..3 {

@@ -48,6 +48,29 @@ impl CellState {
         self.pop.clear();
     }
 
+    /// `n` cells: the arrays keep their first `n` entries, and new ones are
+    /// placeholders to be overwritten (see [`Self::slices_mut`]).
+    pub fn resize(&mut self, n: usize) {
+        self.entity.resize(n, Entity::PLACEHOLDER);
+        self.pos.resize(n, DVec2::ZERO);
+        self.theta.resize(n, 0.0);
+        self.len.resize(n, 0.0);
+        self.rate.resize(n, 0.0);
+        self.pop.resize(n, 0);
+    }
+
+    /// Every array, mutable, to be cut into disjoint ranges.
+    pub fn slices_mut(&mut self) -> CellSlicesMut<'_> {
+        CellSlicesMut {
+            entity: &mut self.entity,
+            pos: &mut self.pos,
+            theta: &mut self.theta,
+            len: &mut self.len,
+            rate: &mut self.rate,
+            pop: &mut self.pop,
+        }
+    }
+
     /// The positions, angles and lengths (mutable) and the elongation rates
     /// in fixed chunks of `chunk` cells, for the passes on the pool.
     #[allow(clippy::type_complexity)]
@@ -72,6 +95,62 @@ impl CellState {
         self.len.push(len);
         self.rate.push(rate);
         self.pop.push(pop);
+    }
+}
+
+/// A range of [`CellState`]'s cells: its arrays, mutable.
+pub struct CellSlicesMut<'a> {
+    /// See [`CellState::entity`].
+    pub entity: &'a mut [Entity],
+    /// See [`CellState::pos`].
+    pub pos: &'a mut [DVec2],
+    /// See [`CellState::theta`].
+    pub theta: &'a mut [f64],
+    /// See [`CellState::len`].
+    pub len: &'a mut [f64],
+    /// See [`CellState::rate`].
+    pub rate: &'a mut [f64],
+    /// See [`CellState::pop`].
+    pub pop: &'a mut [u16],
+}
+
+impl<'a> CellSlicesMut<'a> {
+    /// Cells in the range.
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// Whether the range is empty.
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
+
+    /// The first `mid` cells and the rest.
+    pub fn split_at(self, mid: usize) -> (Self, Self) {
+        let (entity, entity_rest) = self.entity.split_at_mut(mid);
+        let (pos, pos_rest) = self.pos.split_at_mut(mid);
+        let (theta, theta_rest) = self.theta.split_at_mut(mid);
+        let (len, len_rest) = self.len.split_at_mut(mid);
+        let (rate, rate_rest) = self.rate.split_at_mut(mid);
+        let (pop, pop_rest) = self.pop.split_at_mut(mid);
+        (
+            Self {
+                entity,
+                pos,
+                theta,
+                len,
+                rate,
+                pop,
+            },
+            Self {
+                entity: entity_rest,
+                pos: pos_rest,
+                theta: theta_rest,
+                len: len_rest,
+                rate: rate_rest,
+                pop: pop_rest,
+            },
+        )
     }
 }
 

@@ -2,62 +2,280 @@
 //! on the number of threads.
 //!
 //! Work is cut into fixed items by the caller (a kernel chunk, a range of
-//! cells); this module only decides which thread runs which items. Items go
-//! to tasks in contiguous groups, a few tasks per thread (spawning one task
-//! per item costs microseconds each, which is a few per cent of a step at
-//! 25,000 cells), and results come back in item order, so any reduction the
-//! caller does over them is the same for one thread or many.
+//! cells); this module only decides which thread runs which items, on a
+//! [`Team`] of threads that spin between passes. Results come back in item
+//! order, so any reduction the caller does over them is the same for one
+//! thread or many.
 
-use bevy_tasks::TaskPool;
-
-/// Tasks per thread: enough to even out a thread that is descheduled on a
-/// shared machine, few enough that spawning stays cheap.
-const TASKS_PER_THREAD: usize = 4;
+use std::any::Any;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex, TryLockError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 /// Cells per item of the O(N) passes (packing rods, checks, updates).
 pub const PASS_CHUNK: usize = 2048;
 
-/// `f` of every item, in item order: on `pool`'s threads (the calling
+/// How long an idle worker spins for the next pass before it sleeps. The
+/// passes of a step follow each other within microseconds to a fraction of
+/// a millisecond; waking a sleeping thread costs 20–45 µs on a 2-vCPU
+/// virtual machine, as much as a light pass over 25,000 cells.
+const SPIN: Duration = Duration::from_millis(2);
+
+/// The bits of [`Shared::state`]: the job's number above bit 32, then
+/// whether it is closed to newcomers, then how many workers are inside it.
+const EPOCH_SHIFT: u32 = 32;
+const CLOSED: u64 = 1 << 31;
+const INSIDE: u64 = CLOSED - 1;
+
+/// A job as the workers see it: the caller's closure, its lifetime erased.
+/// [`Team::run`] keeps the closure alive until no worker is inside it.
+#[derive(Clone, Copy)]
+struct Job(*const (dyn Fn() + Sync + 'static));
+
+// SAFETY: the pointee is `Sync`, and it outlives every use (see `Job`).
+unsafe impl Send for Job {}
+
+struct Shared {
+    state: AtomicU64,
+    job: Mutex<Option<Job>>,
+    sleepers: AtomicUsize,
+    sleep: Mutex<()>,
+    wake: Condvar,
+    shutdown: AtomicBool,
+    panic: Mutex<Option<Box<dyn Any + Send>>>,
+}
+
+/// A fixed team of worker threads that run one pass at a time with the
+/// calling thread.
+///
+/// Between passes the workers spin for a while ([`SPIN`]) instead of
+/// sleeping, so handing a pass over costs about a microsecond instead of a
+/// thread wake-up. bevy_tasks' `TaskPool::scope` cost 20–45 µs per pass on
+/// the 2-vCPU machine, and two halves of 34 µs of work took 105 µs in it
+/// against 35 µs here (BENCHMARKS.md, "Session 9").
+///
+/// A pass is open to workers until the caller has run out of work: a
+/// worker that wakes late (descheduled on a shared machine) finds it closed
+/// and is not waited for.
+pub struct Team {
+    shared: Arc<Shared>,
+    workers: Vec<JoinHandle<()>>,
+    caller: Mutex<()>,
+}
+
+impl Team {
+    /// A team of `threads` threads in all: the caller and `threads − 1`
+    /// workers.
+    pub fn new(threads: usize) -> Self {
+        let shared = Arc::new(Shared {
+            state: AtomicU64::new(CLOSED),
+            job: Mutex::new(None),
+            sleepers: AtomicUsize::new(0),
+            sleep: Mutex::new(()),
+            wake: Condvar::new(),
+            shutdown: AtomicBool::new(false),
+            panic: Mutex::new(None),
+        });
+        let workers = (1..threads.max(1))
+            .map(|k| {
+                let shared = Arc::clone(&shared);
+                std::thread::Builder::new()
+                    .name(format!("colony-worker-{k}"))
+                    .spawn(move || work(&shared))
+                    .expect("start a worker thread")
+            })
+            .collect();
+        Self {
+            shared,
+            workers,
+            caller: Mutex::new(()),
+        }
+    }
+
+    /// Threads in the team, the caller included.
+    pub fn threads(&self) -> usize {
+        self.workers.len() + 1
+    }
+
+    /// Run `f` on the calling thread and on every worker that joins before
+    /// the caller's `f` returns; return once no worker is inside `f`. `f`
+    /// shares its work out itself (see [`map_items`]). A panic in any
+    /// thread's `f` is resumed here. A nested or concurrent call runs `f`
+    /// on the calling thread alone.
+    pub fn run(&self, f: &(dyn Fn() + Sync)) {
+        let _caller = match self.caller.try_lock() {
+            Ok(guard) => guard,
+            Err(TryLockError::Poisoned(e)) => e.into_inner(),
+            Err(TryLockError::WouldBlock) => return f(),
+        };
+        let shared = &*self.shared;
+        // SAFETY: only the lifetime changes; the workers call the closure
+        // only while they are counted inside this job, and this function
+        // waits for that count to reach zero before it returns or unwinds.
+        let job = unsafe {
+            std::mem::transmute::<*const (dyn Fn() + Sync + '_), *const (dyn Fn() + Sync + 'static)>(
+                f,
+            )
+        };
+        *lock(&shared.job) = Some(Job(job));
+        let epoch = (shared.state.load(Ordering::Acquire) >> EPOCH_SHIFT).wrapping_add(1);
+        shared.state.store(epoch << EPOCH_SHIFT, Ordering::SeqCst);
+        if shared.sleepers.load(Ordering::SeqCst) > 0 {
+            let _sleep = lock(&shared.sleep);
+            shared.wake.notify_all();
+        }
+        let mine = catch_unwind(AssertUnwindSafe(f));
+        shared.state.fetch_or(CLOSED, Ordering::AcqRel);
+        let mut spins = 0u32;
+        while shared.state.load(Ordering::Acquire) & INSIDE != 0 {
+            spins = spins.wrapping_add(1);
+            if spins.is_multiple_of(1024) {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+        *lock(&shared.job) = None;
+        if let Some(panic) = lock(&shared.panic).take() {
+            resume_unwind(panic);
+        }
+        if let Err(panic) = mine {
+            resume_unwind(panic);
+        }
+    }
+}
+
+impl Drop for Team {
+    fn drop(&mut self) {
+        self.shared.shutdown.store(true, Ordering::SeqCst);
+        {
+            let _sleep = lock(&self.shared.sleep);
+            self.shared.wake.notify_all();
+        }
+        for worker in self.workers.drain(..) {
+            let _ = worker.join();
+        }
+    }
+}
+
+/// The mutex's data, whether or not a panicking thread poisoned it (every
+/// use here leaves the data consistent).
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A worker's life: join each job while it is open, spin between jobs,
+/// sleep after [`SPIN`] without one.
+fn work(shared: &Shared) {
+    // The team starts at job 0, closed; a worker that starts late must not
+    // take a job posted before it ran for one it has seen.
+    let mut seen = 0;
+    let mut idle_since = Instant::now();
+    let mut spins = 0u32;
+    loop {
+        if shared.shutdown.load(Ordering::Acquire) {
+            return;
+        }
+        let state = shared.state.load(Ordering::Acquire);
+        let epoch = state >> EPOCH_SHIFT;
+        if epoch != seen {
+            if state & CLOSED != 0 {
+                seen = epoch;
+                continue;
+            }
+            if shared
+                .state
+                .compare_exchange_weak(state, state + 1, Ordering::AcqRel, Ordering::Acquire)
+                .is_err()
+            {
+                continue;
+            }
+            seen = epoch;
+            let job = lock(&shared.job).expect("an open job has a closure");
+            // SAFETY: see `Job` and `Team::run`: the caller waits for this
+            // worker to leave before the closure goes.
+            let outcome = catch_unwind(AssertUnwindSafe(|| unsafe { (*job.0)() }));
+            if let Err(panic) = outcome {
+                lock(&shared.panic).get_or_insert(panic);
+            }
+            shared.state.fetch_sub(1, Ordering::AcqRel);
+            idle_since = Instant::now();
+            spins = 0;
+            continue;
+        }
+        spins = spins.wrapping_add(1);
+        if !spins.is_multiple_of(64) {
+            std::hint::spin_loop();
+            continue;
+        }
+        if idle_since.elapsed() < SPIN {
+            if spins.is_multiple_of(4096) {
+                std::thread::yield_now();
+            }
+            continue;
+        }
+        let mut guard = lock(&shared.sleep);
+        shared.sleepers.fetch_add(1, Ordering::SeqCst);
+        while shared.state.load(Ordering::SeqCst) >> EPOCH_SHIFT == seen
+            && !shared.shutdown.load(Ordering::SeqCst)
+        {
+            guard = shared.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
+        }
+        shared.sleepers.fetch_sub(1, Ordering::SeqCst);
+        drop(guard);
+        idle_since = Instant::now();
+    }
+}
+
+/// `f` of every item, in item order: on `team`'s threads (the calling
 /// thread included) when given and there is more than one item, else here.
-pub fn map_items<T: Send, R: Send + 'static>(
-    pool: Option<&TaskPool>,
+/// Threads take items one at a time as they finish the last, so a thread
+/// that the machine descheduled holds up at most one item; each item's
+/// result is its own, so any reduction the caller does over them is the
+/// same for one thread or many.
+pub fn map_items<T: Send, R: Send>(
+    team: Option<&Team>,
     items: impl IntoIterator<Item = T>,
     f: impl Fn(T) -> R + Sync,
 ) -> Vec<R> {
     let items: Vec<T> = items.into_iter().collect();
-    let Some(pool) = pool.filter(|_| items.len() > 1) else {
+    let Some(team) = team.filter(|t| t.threads() > 1 && items.len() > 1) else {
         return items.into_iter().map(f).collect();
     };
-    let tasks = ((pool.thread_num() + 1) * TASKS_PER_THREAD).min(items.len());
-    let per_task = items.len().div_ceil(tasks);
-    let mut groups: Vec<Vec<T>> = Vec::with_capacity(tasks);
-    let mut rest = items.into_iter();
-    loop {
-        let group: Vec<T> = rest.by_ref().take(per_task).collect();
-        if group.is_empty() {
-            break;
+    let n = items.len();
+    let inputs: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
+    let outputs: Vec<Mutex<Option<R>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    team.run(&|| {
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= n {
+                break;
+            }
+            let item = lock(&inputs[i]).take().expect("each item is taken once");
+            let r = f(item);
+            *lock(&outputs[i]) = Some(r);
         }
-        groups.push(group);
-    }
-    let f = &f;
-    pool.scope(|s| {
-        for group in groups {
-            s.spawn(async move { group.into_iter().map(f).collect::<Vec<R>>() });
-        }
-    })
-    .into_iter()
-    .flatten()
-    .collect()
+    });
+    outputs
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every item ran")
+        })
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bevy_tasks::TaskPoolBuilder;
 
     #[test]
     fn results_come_back_in_item_order_on_any_pool() {
-        let pool = TaskPoolBuilder::new().num_threads(3).build();
+        let pool = Team::new(4);
         let expected: Vec<usize> = (0..1000).map(|i| i * i).collect();
         for p in [None, Some(&pool)] {
             assert_eq!(map_items(p, 0..1000usize, |i| i * i), expected);
@@ -68,7 +286,7 @@ mod tests {
 
     #[test]
     fn items_may_borrow_disjoint_slices_mutably() {
-        let pool = TaskPoolBuilder::new().num_threads(2).build();
+        let pool = Team::new(3);
         let mut data = vec![0u64; 10_000];
         let sums = map_items(
             Some(&pool),
@@ -83,5 +301,62 @@ mod tests {
         assert_eq!(sums.len(), 10_000usize.div_ceil(PASS_CHUNK));
         assert!(data.iter().enumerate().all(|(i, &x)| x == i as u64));
         assert_eq!(sums.iter().sum::<u64>(), (0..10_000u64).sum());
+    }
+
+    #[test]
+    fn a_panic_on_any_thread_reaches_the_caller_and_the_team_goes_on() {
+        let team = Team::new(3);
+        for bad in [0usize, 7, 63] {
+            let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                map_items(Some(&team), 0..64usize, |i| {
+                    if i == bad {
+                        panic!("item {i} failed");
+                    }
+                    std::thread::sleep(Duration::from_micros(50));
+                    i
+                })
+            }));
+            let message = outcome.expect_err("the panic comes back");
+            let text = message
+                .downcast_ref::<String>()
+                .cloned()
+                .unwrap_or_default();
+            assert_eq!(text, format!("item {bad} failed"));
+            let again = map_items(Some(&team), 0..100usize, |i| i + 1);
+            assert_eq!(again, (1..101).collect::<Vec<_>>());
+        }
+    }
+
+    #[test]
+    fn workers_share_the_items_and_wake_after_sleeping() {
+        let team = Team::new(2);
+        for round in 0..3 {
+            // Each item waits long enough that the caller cannot run them
+            // all before the worker joins in.
+            let threads = map_items(Some(&team), 0..16usize, |_| {
+                std::thread::sleep(Duration::from_millis(2));
+                std::thread::current().id()
+            });
+            let caller = std::thread::current().id();
+            assert!(threads.contains(&caller), "round {round}");
+            assert!(
+                threads.iter().any(|&t| t != caller),
+                "round {round}: the worker ran nothing"
+            );
+            // Longer than SPIN: the worker goes to sleep before the next round.
+            std::thread::sleep(SPIN * 3);
+        }
+    }
+
+    #[test]
+    fn a_nested_pass_runs_on_the_calling_thread() {
+        let team = Team::new(2);
+        let sums = map_items(Some(&team), 0..8u64, |i| {
+            map_items(Some(&team), 0..100u64, |j| i * j)
+                .into_iter()
+                .sum::<u64>()
+        });
+        let expected: Vec<u64> = (0..8u64).map(|i| i * 4950).collect();
+        assert_eq!(sums, expected);
     }
 }

@@ -420,9 +420,7 @@ fn correlation_counts_are_the_same_on_any_number_of_threads() {
     }
     assert_eq!(correlation(&pts, &pop, radius, bins), expected);
     for threads in [2, 3] {
-        let pool = bevy_tasks::TaskPoolBuilder::new()
-            .num_threads(threads)
-            .build();
+        let pool = colony::parallel::Team::new(threads);
         let c = correlation_on(&pts, &pop, radius, bins, Some(&pool));
         assert_eq!(c, expected, "{threads} threads");
     }
