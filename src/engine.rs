@@ -287,6 +287,22 @@ pub fn pack_cells(cells: &PackQuery, state: &mut CellState, pool: Option<&Team>)
     });
 }
 
+/// The first cell whose position, angle or length is not finite, found in
+/// ranges of [`PASS_CHUNK`] cells on `pool`'s threads.
+fn first_non_finite(state: &CellState, pool: Option<&Team>) -> Option<usize> {
+    let n = state.len();
+    let starts = (0..n).step_by(PASS_CHUNK);
+    map_items(pool_for(pool, n), starts, |lo| {
+        let hi = (lo + PASS_CHUNK).min(n);
+        (lo..hi).find(|&i| {
+            !(state.pos[i].is_finite() && state.theta[i].is_finite() && state.len[i].is_finite())
+        })
+    })
+    .into_iter()
+    .flatten()
+    .next()
+}
+
 /// The query [`integrate_cells`] writes the stepped state back through.
 type WriteBackQuery<'w, 's> = Query<
     'w,
@@ -484,9 +500,7 @@ pub fn integrate_cells(
             report.dt
         )
     };
-    if let Some(i) = (0..state.len()).find(|&i| {
-        !(state.pos[i].is_finite() && state.theta[i].is_finite() && state.len[i].is_finite())
-    }) {
+    if let Some(i) = first_non_finite(&state, workers.pool.as_ref()) {
         failure.0 = Some(remedy(format!(
             "cell {i}'s position, angle or length became non-finite"
         )));

@@ -135,10 +135,26 @@ pub fn slopes(
     friction: f64,
     out: &mut Vec<(DVec2, f64)>,
 ) {
-    out.clear();
-    out.extend(
-        (0..state.len()).map(|i| motion(forces.force[i], forces.torque[i], state.len[i], friction)),
-    );
+    slopes_on(state, forces, friction, out, None);
+}
+
+/// [`slopes`] in ranges of [`PASS_CHUNK`] cells on `pool`'s threads.
+pub fn slopes_on(
+    state: &CellState,
+    forces: &ContactForces,
+    friction: f64,
+    out: &mut Vec<(DVec2, f64)>,
+    pool: Option<&Team>,
+) {
+    let n = state.len();
+    out.resize(n, (DVec2::ZERO, 0.0));
+    let items = out.chunks_mut(PASS_CHUNK).enumerate();
+    map_items(crate::mechanics::pool_for(pool, n), items, |(c, part)| {
+        for (k, slot) in part.iter_mut().enumerate() {
+            let i = c * PASS_CHUNK + k;
+            *slot = motion(forces.force[i], forces.torque[i], state.len[i], friction);
+        }
+    });
 }
 
 /// A failed step.
@@ -551,7 +567,7 @@ impl RkcStages {
             let mu_t = 2.0 * b[j] * w1 / b[j - 1];
             let gamma_t = -a(j - 1) * mu_t;
             let forces = dynamics.forces_at(prev)?;
-            slopes(prev, forces, friction, stage_slopes);
+            slopes_on(prev, forces, friction, stage_slopes, pool);
             let c0 = 1.0 - mu - nu;
             // Cell by cell, in fixed chunks on the pool: the same
             // arithmetic for any number of threads.
@@ -593,17 +609,23 @@ impl RkcStages {
                 },
             );
         }
-        let mut max_move: f64 = 0.0;
-        for i in 0..n {
-            let dr = (prev.pos[i] - y0.pos[i]).length();
-            let dth = (prev.theta[i] - y0.theta[i]).abs();
-            max_move = max_move.max(dr + 0.5 * dth * y0.len[i]);
-            state.pos[i] = prev.pos[i];
-            state.theta[i] = prev.theta[i];
-            // Growth is linear: exact, whatever the stages did with rounding.
-            state.len[i] = y0.len[i] + h * y0.rate[i];
-        }
-        Ok(max_move)
+        let (y0, prev) = (&*y0, &*prev);
+        let items = state.chunks_mut(PASS_CHUNK).enumerate();
+        let moves = map_items(pool, items, |(c, (pos, theta, len, _))| {
+            let mut max_move: f64 = 0.0;
+            for k in 0..pos.len() {
+                let i = c * PASS_CHUNK + k;
+                let dr = (prev.pos[i] - y0.pos[i]).length();
+                let dth = (prev.theta[i] - y0.theta[i]).abs();
+                max_move = max_move.max(dr + 0.5 * dth * y0.len[i]);
+                pos[k] = prev.pos[i];
+                theta[k] = prev.theta[i];
+                // Growth is linear: exact, whatever the stages did with rounding.
+                len[k] = y0.len[i] + h * y0.rate[i];
+            }
+            max_move
+        });
+        Ok(moves.into_iter().fold(0.0, f64::max))
     }
 
     /// Put `state` back to the step's start.
@@ -991,8 +1013,9 @@ impl Stepper for AdaptiveRkc {
                 .stages
                 .advance(state, dynamics, h, s)
                 .and_then(|max_move| {
+                    let pool = dynamics.pool;
                     let forces = dynamics.forces_at(state)?;
-                    slopes(state, forces, friction, &mut self.f1);
+                    slopes_on(state, forces, friction, &mut self.f1, pool);
                     Ok(max_move)
                 });
             let Ok(max_move) = trial else {
