@@ -377,12 +377,16 @@ fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>
 }
 
 /// Pack the cells and bring the neighbour list up to date: it is rebuilt
-/// from a fresh grid when cells divided or some rod point moved more than
-/// half its skin since the last rebuild.
+/// from a fresh grid when some rod point moved more than half its skin
+/// since the last rebuild, or the cells changed other than by the divisions
+/// of the last step (those it takes in, see [`NeighbourList::note_divisions`]).
 pub fn rebuild_neighbour_grid(
     cells: PackQuery,
     mut state: ResMut<CellState>,
-    mut list: ResMut<NeighbourList>,
+    (mut list, mut divisions): (
+        ResMut<NeighbourList>,
+        ResMut<crate::neighbour_list::NewDivisions>,
+    ),
     (physics, workers): (Res<Physics>, Res<Workers>),
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
@@ -391,6 +395,7 @@ pub fn rebuild_neighbour_grid(
     let start = Instant::now();
     pack_cells(&cells, &mut state, workers.pool.as_ref());
     count.0 = state.len();
+    list.note_divisions(divisions.0.drain(..));
     if let Err(e) = list.update_on(&state, physics.width, workers.pool.as_ref()) {
         failure.0.get_or_insert(e.to_string());
     }
@@ -638,6 +643,7 @@ impl Plugin for SimulationPlugin {
             .insert_resource(Workers::new(self.threads))
             .init_resource::<CellState>()
             .init_resource::<NeighbourList>()
+            .init_resource::<crate::neighbour_list::NewDivisions>()
             .init_resource::<ContactForces>()
             .init_resource::<SimClock>()
             .init_resource::<SimFailure>()

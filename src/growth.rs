@@ -219,6 +219,7 @@ impl SimClock {
 pub fn divide_cells(
     mut commands: Commands,
     mut cells: Query<(
+        Entity,
         &mut Position,
         &Orientation,
         &mut Length,
@@ -232,6 +233,7 @@ pub fn divide_cells(
     mut births: ResMut<Births>,
     mut failure: ResMut<SimFailure>,
     mut count: ResMut<crate::engine::CellCount>,
+    mut divisions: ResMut<crate::neighbour_list::NewDivisions>,
 ) {
     // A failed step did not advance the cells; nothing divides in it.
     if failure.0.is_some() {
@@ -243,7 +245,7 @@ pub fn divide_cells(
     let due = cells
         .contiguous_iter()
         .expect("the growth components are stored in tables")
-        .any(|(_, _, len, _, pop, _)| {
+        .any(|(_, _, _, len, _, pop, _)| {
             len.iter()
                 .zip(pop)
                 .any(|(l, p)| l.0 >= populations.get(p.0).division_length)
@@ -251,7 +253,9 @@ pub fn divide_cells(
     if !due {
         return;
     }
-    for (mut pos, theta, mut len, mut rate, pop, mut id) in &mut cells {
+    for (index, (entity, mut pos, theta, mut len, mut rate, pop, mut id)) in
+        cells.iter_mut().enumerate()
+    {
         let info = populations.get(pop.0);
         if len.0 < info.division_length {
             continue;
@@ -283,18 +287,25 @@ pub fn divide_cells(
             parent: Some(parent),
             born,
         };
-        commands.spawn((
-            Position(d1.pos),
-            Orientation(theta.0),
-            Length(d1.len),
-            GrowthRate(d1.rate),
-            *pop,
-            CellId {
-                id: d1.id,
-                parent: Some(parent),
-                born,
-            },
-        ));
+        let daughter = commands
+            .spawn((
+                Position(d1.pos),
+                Orientation(theta.0),
+                Length(d1.len),
+                GrowthRate(d1.rate),
+                *pop,
+                CellId {
+                    id: d1.id,
+                    parent: Some(parent),
+                    born,
+                },
+            ))
+            .id();
+        divisions.0.push(crate::neighbour_list::Division {
+            mother: entity,
+            mother_hint: index,
+            daughter,
+        });
         count.0 += 1;
         for d in [d0, d1] {
             births.0.push(Birth {

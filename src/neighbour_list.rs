@@ -8,6 +8,15 @@
 //! sum of the largest moves of their points (`|Δr| + |Δθ| l/2 + Δl/2`); with
 //! every rod's move at most `skin/2`, a pair that was `d + skin` or more
 //! apart cannot have come closer than `d`.
+//!
+//! A division does not need a rebuild ([`NeighbourList::note_divisions`]).
+//! Both daughters lie inside the mother's capsule, so every rod that can
+//! touch a daughter is one the mother was listed with: the second daughter
+//! is appended to the sorted order with the mother's partners and her
+//! sister, and the first keeps the mother's. Each daughter's reference
+//! becomes her own geometry, and the farthest her axis lies from the
+//! mother's reference axis is charged to her as slack: a rod is within the
+//! skin while its move plus its slack is at most `skin/2`.
 
 use crate::contact_batch::PairBatch;
 use crate::mechanics::{
@@ -29,6 +38,13 @@ pub struct NeighbourList {
     pub skin: f64,
     /// Rebuilds so far.
     pub rebuilds: u64,
+    /// Divisions taken in without a rebuild so far.
+    pub patched: u64,
+    /// Divisions noted for the next update (see [`Self::note_divisions`]).
+    pending: Vec<Division>,
+    /// Rods appended to the sorted order by divisions since the last
+    /// rebuild.
+    appended: usize,
     /// Packed index of each rod in the list's (the grid's sorted) order.
     source: Vec<u32>,
     /// Sorted index of each packed cell (the inverse of `source`).
@@ -42,12 +58,40 @@ pub struct NeighbourList {
     rods: Vec<Rod>,
 }
 
-/// The geometry of the cells at the last rebuild.
+/// The geometry of the cells at the last rebuild (or, for daughters, at
+/// the update that took their division in), and each cell's slack.
 #[derive(Debug, Clone, Default)]
 struct Reference {
     pos: Vec<glam::DVec2>,
     theta: Vec<f64>,
     len: Vec<f64>,
+    /// How far, at most, a point of the cell's axis at its reference lies
+    /// from the axes the list's pairs were found for (0 after a rebuild).
+    slack: Vec<f64>,
+}
+
+/// A division, as the stage that spawned the second daughter saw it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Division {
+    /// The mother, which is the first daughter now.
+    pub mother: Entity,
+    /// Where the mother probably is in the packed order (her index in the
+    /// dividing stage's query; checked, and searched for if wrong).
+    pub mother_hint: usize,
+    /// The second daughter, spawned after every cell the list knows.
+    pub daughter: Entity,
+}
+
+/// The divisions of the last step, for the neighbour list (a resource the
+/// division stage fills and the neighbour stage empties).
+#[derive(Resource, Debug, Clone, Default)]
+pub struct NewDivisions(pub Vec<Division>);
+
+/// Most rods appended by divisions before the list is rebuilt anyway: the
+/// appended rods sit at the end of the sorted order, away from their
+/// partners in memory.
+fn max_appended(n: usize) -> usize {
+    16 + n / 64
 }
 
 impl Default for NeighbourList {
@@ -62,6 +106,9 @@ impl NeighbourList {
         Self {
             skin,
             rebuilds: 0,
+            patched: 0,
+            pending: Vec::new(),
+            appended: 0,
             source: Vec::new(),
             rank: Vec::new(),
             entities: Vec::new(),
@@ -96,7 +143,7 @@ impl NeighbourList {
                     let moved = (p - r.pos[i]).length()
                         + 0.5 * (th - r.theta[i]).abs() * l.max(r.len[i])
                         + 0.5 * (l - r.len[i]).abs();
-                    valid = moved <= limit;
+                    valid = moved + r.slack[i] <= limit;
                 }
             }
             Ok(valid)
@@ -130,6 +177,9 @@ impl NeighbourList {
         self.reference.pos.clone_from(&state.pos);
         self.reference.theta.clone_from(&state.theta);
         self.reference.len.clone_from(&state.len);
+        self.reference.slack.clear();
+        self.reference.slack.resize(state.len(), 0.0);
+        self.appended = 0;
         let reach = width + margin;
         let n = grid.rods.len();
         let grid = &grid;
@@ -193,9 +243,17 @@ impl NeighbourList {
         width: f64,
         pool: Option<&Team>,
     ) -> Result<(), GridError> {
-        match self.check(state, width, pool) {
+        let checked = self.check(state, width, pool);
+        let pending = std::mem::take(&mut self.pending);
+        match checked {
             Err(index) => return Err(GridError::NonFinite { index }),
-            Ok(false) => self.rebuild_on(state, width, pool)?,
+            Ok(false) => {
+                let patched = self.take_divisions(state, width, &pending)
+                    && self.check(state, width, pool) == Ok(true);
+                if !patched {
+                    self.rebuild_on(state, width, pool)?;
+                }
+            }
             Ok(true) => {}
         }
         let n = state.len();
@@ -210,6 +268,133 @@ impl NeighbourList {
             fill_rods(rods, |k| source[k] as usize, state, width);
         });
         Ok(())
+    }
+
+    /// Note the divisions since the last update: if they are what changed
+    /// the cells, the next update takes them in without a rebuild (see the
+    /// module's notes); otherwise it rebuilds, as for any change of cells.
+    pub fn note_divisions(&mut self, divisions: impl IntoIterator<Item = Division>) {
+        self.pending.extend(divisions);
+    }
+
+    /// Take `divisions` into the list for `state`, whose cells are the
+    /// list's followed by the second daughters in order. Returns false,
+    /// changing nothing, when `state` is not that or the list has appended
+    /// enough rods; the caller then rebuilds.
+    fn take_divisions(&mut self, state: &CellState, width: f64, divisions: &[Division]) -> bool {
+        let old = self.entities.len();
+        let n = state.len();
+        let added = divisions.len();
+        if added == 0
+            || n != old + added
+            || self.appended + added > max_appended(n)
+            || self.reference.pos.len() != old
+            || state.entity[..old] != self.entities[..]
+            || divisions
+                .iter()
+                .zip(&state.entity[old..])
+                .any(|(d, &e)| d.daughter != e)
+        {
+            return false;
+        }
+        // The mothers' packed and sorted indices.
+        let mut mothers = Vec::with_capacity(added);
+        for d in divisions {
+            let i = if state.entity.get(d.mother_hint) == Some(&d.mother) && d.mother_hint < old {
+                d.mother_hint
+            } else {
+                match state.entity[..old].iter().position(|&e| e == d.mother) {
+                    Some(i) => i,
+                    None => return false,
+                }
+            };
+            mothers.push(i);
+        }
+        let sorted_mother: Vec<u32> = mothers.iter().map(|&i| self.rank[i]).collect();
+        let mut slot = vec![u32::MAX; old];
+        for (t, &m) in sorted_mother.iter().enumerate() {
+            if slot[m as usize] != u32::MAX {
+                return false;
+            }
+            slot[m as usize] = t as u32;
+        }
+        // Each mother's partners, both ways, in one pass over the pairs.
+        let mut near: Vec<Vec<u32>> = vec![Vec::new(); added];
+        for k in 0..old {
+            let pairs = &self.partners[self.start[k] as usize..self.start[k + 1] as usize];
+            if slot[k] != u32::MAX {
+                near[slot[k] as usize].extend_from_slice(pairs);
+            }
+            for &m in pairs {
+                if slot[m as usize] != u32::MAX {
+                    near[slot[m as usize] as usize].push(k as u32);
+                }
+            }
+        }
+        // New pairs (lower sorted index, higher): each second daughter with
+        // her mother's partners and her sister; two second daughters whose
+        // mothers were partners.
+        let mut extra: Vec<(u32, u32)> = Vec::new();
+        for t in 0..added {
+            let s = (old + t) as u32;
+            extra.push((sorted_mother[t], s));
+            extra.extend(near[t].iter().map(|&k| (k, s)));
+            for (u, m) in sorted_mother.iter().enumerate().skip(t + 1) {
+                if near[t].contains(m) {
+                    extra.push((s, (old + u) as u32));
+                }
+            }
+        }
+        extra.sort_unstable();
+        let mut start = Vec::with_capacity(n + 1);
+        let mut partners = Vec::with_capacity(self.partners.len() + extra.len());
+        let mut e = 0;
+        for k in 0..n {
+            start.push(partners.len() as u32);
+            if k < old {
+                partners.extend_from_slice(
+                    &self.partners[self.start[k] as usize..self.start[k + 1] as usize],
+                );
+            }
+            while e < extra.len() && extra[e].0 as usize == k {
+                partners.push(extra[e].1);
+                e += 1;
+            }
+        }
+        start.push(partners.len() as u32);
+        self.start = start;
+        self.partners = partners;
+        // The daughters' references and slack, from the mother's reference.
+        let r = &mut self.reference;
+        for (t, &i) in mothers.iter().enumerate() {
+            let mother = Rod::new(r.pos[i], r.theta[i], r.len[i], width);
+            let slack = r.slack[i];
+            let j = old + t;
+            for d in [i, j] {
+                let rod = Rod::new(state.pos[d], state.theta[d], state.len[d], width);
+                let far = [rod.c + rod.h * rod.u, rod.c - rod.h * rod.u]
+                    .into_iter()
+                    .map(|p| distance_to_axis(&mother, p))
+                    .fold(0.0, f64::max);
+                if d == i {
+                    r.pos[i] = state.pos[i];
+                    r.theta[i] = state.theta[i];
+                    r.len[i] = state.len[i];
+                    r.slack[i] = slack + far;
+                } else {
+                    r.pos.push(state.pos[j]);
+                    r.theta.push(state.theta[j]);
+                    r.len.push(state.len[j]);
+                    r.slack.push(slack + far);
+                }
+            }
+        }
+        self.entities.extend_from_slice(&state.entity[old..]);
+        self.source.extend((old..n).map(|j| j as u32));
+        self.rank.extend((old..n).map(|j| j as u32));
+        self.appended += added;
+        self.patched += added as u64;
+        true
     }
 
     /// Listed pairs.
@@ -282,6 +467,12 @@ impl NeighbourList {
     }
 }
 
+/// Distance from `p` to `rod`'s axis segment.
+fn distance_to_axis(rod: &Rod, p: glam::DVec2) -> f64 {
+    let s = (p - rod.c).dot(rod.u).clamp(-rod.h, rod.h);
+    (p - (rod.c + s * rod.u)).length()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -347,6 +538,158 @@ mod tests {
             "{} rebuilds",
             list.rebuilds
         );
+    }
+
+    /// Divide cell `i` of `state` in two along its axis, as the division
+    /// stage does: the first daughter keeps the entity and the index, the
+    /// second is appended with a new entity.
+    fn divide(state: &mut CellState, i: usize, next_entity: u32) -> Division {
+        let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
+        let u = DVec2::new(th.cos(), th.sin());
+        state.pos[i] = p - 0.25 * l * u;
+        state.len[i] = 0.5 * l;
+        let daughter = Entity::from_raw_u32(next_entity).unwrap();
+        state.push(
+            daughter,
+            p + 0.25 * l * u,
+            th,
+            0.5 * l,
+            state.rate[i],
+            state.pop[i],
+        );
+        Division {
+            mother: state.entity[i],
+            mother_hint: i,
+            daughter,
+        }
+    }
+
+    fn assert_forces_match_a_grid(state: &CellState, by_list: &ContactForces, what: &str) {
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut grid = NeighbourGrid::default();
+        grid.rebuild(state, 1.0).unwrap();
+        let mut by_grid = ContactForces::default();
+        by_grid.compute(&grid, &law, None);
+        let scale: f64 = by_grid.force.iter().map(|f| f.length()).sum();
+        assert!(scale > 0.0);
+        for i in 0..state.len() {
+            let df = (by_list.force[i] - by_grid.force[i]).length();
+            let dt = (by_list.torque[i] - by_grid.torque[i]).abs();
+            assert!(
+                df <= 1e-12 * scale && dt <= 1e-12 * scale,
+                "{what}, cell {i}: {df} {dt}"
+            );
+        }
+    }
+
+    #[test]
+    fn divisions_are_taken_in_without_a_rebuild_and_lose_no_contact() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut state = cluster(5, 300);
+        let mut list = NeighbourList::new(0.2);
+        let mut by_list = ContactForces::default();
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(21);
+        let mut next = 10_000;
+        for round in 0..30 {
+            list.forces(&state, &law, None, &mut by_list).unwrap();
+            assert_forces_match_a_grid(&state, &by_list, &format!("round {round}"));
+            // Two or three divisions, some with a wrong index hint, then
+            // moves of up to 0.03 d and a little rotation: the slack of
+            // daughters of much-moved mothers forces rebuilds now and then.
+            let mut divisions = Vec::new();
+            for _ in 0..rng.random_range(2..4) {
+                let i = rng.random_range(0..state.len());
+                if state.len[i] < 2.0
+                    || divisions
+                        .iter()
+                        .any(|d: &Division| d.mother == state.entity[i])
+                {
+                    continue;
+                }
+                let mut d = divide(&mut state, i, next);
+                next += 1;
+                if rng.random_range(0..3) == 0 {
+                    d.mother_hint = rng.random_range(0..state.len());
+                }
+                divisions.push(d);
+            }
+            for i in 0..state.len() {
+                state.pos[i] += DVec2::new(
+                    rng.random_range(-0.015..0.015),
+                    rng.random_range(-0.015..0.015),
+                );
+                state.theta[i] += rng.random_range(-0.002..0.002);
+                state.len[i] += 1e-3;
+            }
+            list.note_divisions(divisions);
+        }
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_forces_match_a_grid(&state, &by_list, "last round");
+        assert!(
+            list.patched >= 20 && list.rebuilds >= 2,
+            "{} divisions taken in, {} rebuilds",
+            list.patched,
+            list.rebuilds
+        );
+    }
+
+    #[test]
+    fn a_daughter_carries_her_mothers_move() {
+        // B lies just outside the list's reach of A (1.21 d against 1.2).
+        // A moves 0.09 d towards it, divides, and her first daughter moves
+        // 0.09 d more, while B moves 0.09 d towards them: every move is
+        // within half the skin (0.1 d), yet the two now overlap. Only the
+        // slack the daughter took over from her mother catches it.
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut state = CellState::default();
+        for (k, y) in [(1, 0.0), (2, 1.21)] {
+            let e = Entity::from_raw_u32(k).unwrap();
+            state.push(e, DVec2::new(0.0, y), 0.0, 6.0, 1.0, 0);
+        }
+        let mut list = NeighbourList::new(0.2);
+        let mut by_list = ContactForces::default();
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!(list.pairs(), 0);
+        state.pos[0].y += 0.09;
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        let d = divide(&mut state, 0, 3);
+        list.note_divisions([d]);
+        state.pos[0].y += 0.09;
+        state.pos[1].y -= 0.09;
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert!(
+            by_list.force[1].y > 0.0,
+            "B is pushed away from A's daughter"
+        );
+        assert_forces_match_a_grid(&state, &by_list, "after the division");
+        assert_eq!(list.rebuilds, 2);
+    }
+
+    #[test]
+    fn divisions_that_do_not_explain_the_cells_rebuild_the_list() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut state = cluster(6, 200);
+        let mut list = NeighbourList::new(0.2);
+        let mut by_list = ContactForces::default();
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        let i = (0..state.len()).find(|&i| state.len[i] > 2.0).unwrap();
+        let mut d = divide(&mut state, i, 5_000);
+        d.daughter = Entity::from_raw_u32(5_001).unwrap();
+        list.note_divisions([d]);
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!((list.rebuilds, list.patched), (2, 0));
+        assert_forces_match_a_grid(&state, &by_list, "a wrong daughter");
+        // Unnoted divisions rebuild too; noted ones do not.
+        let j = (0..state.len()).find(|&j| state.len[j] > 2.0).unwrap();
+        divide(&mut state, j, 5_002);
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!((list.rebuilds, list.patched), (3, 0));
+        let k = (0..state.len()).find(|&k| state.len[k] > 2.0).unwrap();
+        let d = divide(&mut state, k, 5_003);
+        list.note_divisions([d]);
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!((list.rebuilds, list.patched), (3, 1));
+        assert_forces_match_a_grid(&state, &by_list, "a noted division");
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Engine tests through the public API: the schedule's order is unambiguous,
-//! and a free-growing colony grows at the rate the division rule implies.
+//! a free-growing colony grows at the rate the division rule implies, and
+//! the live neighbour list misses no contact as cells divide.
 
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
@@ -172,5 +173,67 @@ fn free_colony_grows_at_the_rate_the_division_rule_implies() {
     assert!(
         (slope / expected - 1.0).abs() < 0.02,
         "growth rate {slope:.6e} vs expected {expected:.6e} (ln2/T = {naive:.6e}), N = {n_end}"
+    );
+}
+
+#[test]
+fn the_live_neighbour_list_holds_every_contact_through_divisions() {
+    // A droplet grown fast (division time 100) with adaptive RKC: cells
+    // divide every few steps, and the list takes many of the divisions in
+    // without a rebuild (here cells also move far enough to rebuild it about
+    // every other step). After every step the list's forces on the packed state are
+    // the grid's, which scans every candidate pair afresh.
+    let mut s = scenario(
+        r#"(
+            populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 6)],
+            stepper: AdaptiveRkc(tolerance: 0.01),
+            physics: (division_time: 100),
+            stop: (cells: 300, time: 1000.0),
+            output: (frame_interval: 1000.0, snapshot_interval: None),
+            plugins: [droplet(counts: {"A": 20, "B": 20})],
+        )"#,
+    );
+    let mut app = build_app(&mut s, 2).unwrap();
+    let world = app.world_mut();
+    let law = world.resource::<colony::engine::Law>().0;
+    let (mut by_list, mut by_grid) = (
+        colony::mechanics::ContactForces::default(),
+        colony::mechanics::ContactForces::default(),
+    );
+    let mut grid = colony::neighbours::NeighbourGrid::default();
+    let mut steps = 0;
+    while world.resource::<colony::engine::CellCount>().0 < 300 {
+        world.run_schedule(SimStep);
+        if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+            panic!("simulation failure: {e}");
+        }
+        steps += 1;
+        let state = world.resource::<colony::neighbours::CellState>().clone();
+        let mut list = world
+            .resource::<colony::neighbour_list::NeighbourList>()
+            .clone();
+        let rebuilds = list.rebuilds;
+        if list.is_valid_for(&state, law.width) {
+            list.forces(&state, &law, None, &mut by_list).unwrap();
+            assert_eq!(list.rebuilds, rebuilds, "the list was valid");
+            grid.rebuild(&state, law.width).unwrap();
+            by_grid.compute(&grid, &law, None);
+            let scale: f64 = by_grid.force.iter().map(|f| f.length()).sum();
+            for i in 0..state.len() {
+                let df = (by_list.force[i] - by_grid.force[i]).length();
+                let dt = (by_list.torque[i] - by_grid.torque[i]).abs();
+                assert!(
+                    df <= 1e-12 * scale && dt <= 1e-12 * scale,
+                    "step {steps}, cell {i}: {df} {dt}"
+                );
+            }
+        }
+    }
+    let list = world.resource::<colony::neighbour_list::NeighbourList>();
+    assert!(
+        list.patched > 100,
+        "{} divisions taken in, {} rebuilds, {steps} steps",
+        list.patched,
+        list.rebuilds
     );
 }
