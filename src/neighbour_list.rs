@@ -501,23 +501,11 @@ mod tests {
         let law = ContactLaw::new(1.0, 100.0);
         let mut state = cluster(4, 400);
         let mut list = NeighbourList::new(0.2);
-        let (mut by_list, mut by_grid) = (ContactForces::default(), ContactForces::default());
-        let mut grid = NeighbourGrid::default();
+        let mut by_list = ContactForces::default();
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
         for round in 0..20 {
             list.forces(&state, &law, None, &mut by_list).unwrap();
-            grid.rebuild(&state, 1.0).unwrap();
-            by_grid.compute(&grid, &law, None);
-            let scale: f64 = by_grid.force.iter().map(|f| f.length()).sum();
-            assert!(scale > 0.0);
-            for i in 0..state.len() {
-                let df = (by_list.force[i] - by_grid.force[i]).length();
-                let dt = (by_list.torque[i] - by_grid.torque[i]).abs();
-                assert!(
-                    df <= 1e-12 * scale && dt <= 1e-12 * scale,
-                    "round {round}, cell {i}: {df} {dt}"
-                );
-            }
+            assert_forces_match_a_grid(&state, &by_list, &format!("round {round}"));
             // Small moves: a drift of 0.015 d per round in a direction of
             // each cell's own, plus jitter and a little rotation.
             for i in 0..state.len() {
