@@ -39,6 +39,8 @@ unsafe impl Send for Job {}
 
 struct Shared {
     state: AtomicU64,
+    /// Most workers the open job takes (see [`Team::run_with`]).
+    wanted: AtomicU64,
     job: Mutex<Option<Job>>,
     sleepers: AtomicUsize,
     sleep: Mutex<()>,
@@ -71,6 +73,7 @@ impl Team {
     pub fn new(threads: usize) -> Self {
         let shared = Arc::new(Shared {
             state: AtomicU64::new(CLOSED),
+            wanted: AtomicU64::new(0),
             job: Mutex::new(None),
             sleepers: AtomicUsize::new(0),
             sleep: Mutex::new(()),
@@ -105,6 +108,17 @@ impl Team {
     /// thread's `f` is resumed here. A nested or concurrent call runs `f`
     /// on the calling thread alone.
     pub fn run(&self, f: &(dyn Fn() + Sync)) {
+        self.run_with(usize::MAX, f);
+    }
+
+    /// [`Self::run`] with at most `helpers` workers joining the caller: a
+    /// pass of `k` work items has no use for more than `k − 1`, and on a
+    /// machine with many cores the others would only contend for the
+    /// items.
+    pub fn run_with(&self, helpers: usize, f: &(dyn Fn() + Sync)) {
+        if helpers == 0 {
+            return f();
+        }
         let _caller = match self.caller.try_lock() {
             Ok(guard) => guard,
             Err(TryLockError::Poisoned(e)) => e.into_inner(),
@@ -120,6 +134,9 @@ impl Team {
             )
         };
         *lock(&shared.job) = Some(Job(job));
+        shared
+            .wanted
+            .store(helpers.min(INSIDE as usize) as u64, Ordering::Relaxed);
         let epoch = (shared.state.load(Ordering::Acquire) >> EPOCH_SHIFT).wrapping_add(1);
         shared.state.store(epoch << EPOCH_SHIFT, Ordering::SeqCst);
         if shared.sleepers.load(Ordering::SeqCst) > 0 {
@@ -181,7 +198,7 @@ fn work(shared: &Shared) {
         let state = shared.state.load(Ordering::Acquire);
         let epoch = state >> EPOCH_SHIFT;
         if epoch != seen {
-            if state & CLOSED != 0 {
+            if state & CLOSED != 0 || state & INSIDE >= shared.wanted.load(Ordering::Relaxed) {
                 seen = epoch;
                 continue;
             }
@@ -248,7 +265,7 @@ pub fn map_items<T: Send, R: Send>(
     let inputs: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
     let outputs: Vec<Mutex<Option<R>>> = (0..n).map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
-    team.run(&|| {
+    team.run_with(n - 1, &|| {
         loop {
             let i = next.fetch_add(1, Ordering::Relaxed);
             if i >= n {
@@ -345,6 +362,32 @@ mod tests {
             );
             // Longer than SPIN: the worker goes to sleep before the next round.
             std::thread::sleep(SPIN * 3);
+        }
+    }
+
+    #[test]
+    fn a_pass_takes_no_more_workers_than_it_asks_for() {
+        let team = Team::new(4);
+        // Each call stays long enough (5 ms) for every worker to join,
+        // waking from sleep if need be; count the threads that entered.
+        let entered = |helpers: usize| {
+            let count = AtomicUsize::new(0);
+            team.run_with(helpers, &|| {
+                count.fetch_add(1, Ordering::SeqCst);
+                std::thread::sleep(Duration::from_millis(5));
+            });
+            count.into_inner()
+        };
+        let unlimited: Vec<usize> = (0..5).map(|_| entered(usize::MAX)).collect();
+        assert!(unlimited.iter().any(|&k| k > 2), "{unlimited:?}");
+        for helpers in [0, 1, 2] {
+            for _ in 0..5 {
+                let k = entered(helpers);
+                assert!(
+                    (1..=helpers + 1).contains(&k),
+                    "{helpers} helpers: {k} threads"
+                );
+            }
         }
     }
 
