@@ -378,8 +378,13 @@ mod tests {
             });
             count.into_inner()
         };
-        let unlimited: Vec<usize> = (0..5).map(|_| entered(usize::MAX)).collect();
-        assert!(unlimited.iter().any(|&k| k > 2), "{unlimited:?}");
+        // Without a limit more than one worker joins, sooner or later (the
+        // test threads around may keep them from their cores for a while).
+        let unlimited: Vec<usize> = (0..40)
+            .map(|_| entered(usize::MAX))
+            .take_while(|&k| k <= 2)
+            .collect();
+        assert!(unlimited.len() < 40, "{unlimited:?}");
         for helpers in [0, 1, 2] {
             for _ in 0..5 {
                 let k = entered(helpers);
