@@ -39,7 +39,7 @@ unsafe impl Send for Job {}
 
 struct Shared {
     state: AtomicU64,
-    /// Most workers the open job takes (see [`Team::run_with`]).
+    /// Most workers the open job takes (see [`Team::run`]).
     wanted: AtomicU64,
     job: Mutex<Option<Job>>,
     sleepers: AtomicUsize,
@@ -102,20 +102,14 @@ impl Team {
         self.workers.len() + 1
     }
 
-    /// Run `f` on the calling thread and on every worker that joins before
-    /// the caller's `f` returns; return once no worker is inside `f`. `f`
-    /// shares its work out itself (see [`map_items`]). A panic in any
-    /// thread's `f` is resumed here. A nested or concurrent call runs `f`
-    /// on the calling thread alone.
-    pub fn run(&self, f: &(dyn Fn() + Sync)) {
-        self.run_with(usize::MAX, f);
-    }
-
-    /// [`Self::run`] with at most `helpers` workers joining the caller: a
-    /// pass of `k` work items has no use for more than `k − 1`, and on a
-    /// machine with many cores the others would only contend for the
-    /// items.
-    pub fn run_with(&self, helpers: usize, f: &(dyn Fn() + Sync)) {
+    /// Run `f` on the calling thread and on at most `helpers` workers that
+    /// join before the caller's `f` returns; return once no worker is
+    /// inside `f`. `f` shares its work out itself (see [`map_items`]): a
+    /// pass of `k` work items has no use for more than `k − 1` helpers, and
+    /// on a machine with many cores the others would only contend for the
+    /// items. A panic in any thread's `f` is resumed here. A nested or
+    /// concurrent call runs `f` on the calling thread alone.
+    pub fn run(&self, helpers: usize, f: &(dyn Fn() + Sync)) {
         if helpers == 0 {
             return f();
         }
@@ -265,7 +259,7 @@ pub fn map_items<T: Send, R: Send>(
     let inputs: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
     let outputs: Vec<Mutex<Option<R>>> = (0..n).map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
-    team.run_with(n - 1, &|| {
+    team.run(n - 1, &|| {
         loop {
             let i = next.fetch_add(1, Ordering::Relaxed);
             if i >= n {
@@ -372,7 +366,7 @@ mod tests {
         // waking from sleep if need be; count the threads that entered.
         let entered = |helpers: usize| {
             let count = AtomicUsize::new(0);
-            team.run_with(helpers, &|| {
+            team.run(helpers, &|| {
                 count.fetch_add(1, Ordering::SeqCst);
                 std::thread::sleep(Duration::from_millis(5));
             });
