@@ -32,7 +32,7 @@ const INSIDE: u64 = CLOSED - 1;
 /// A job as the workers see it: the caller's closure, its lifetime erased.
 /// [`Team::run`] keeps the closure alive until no worker is inside it.
 #[derive(Clone, Copy)]
-struct Job(*const (dyn Fn() + Sync + 'static));
+struct Job(*const (dyn Fn(usize) + Sync + 'static));
 
 // SAFETY: the pointee is `Sync`, and it outlives every use (see `Job`).
 unsafe impl Send for Job {}
@@ -86,7 +86,7 @@ impl Team {
                 let shared = Arc::clone(&shared);
                 std::thread::Builder::new()
                     .name(format!("colony-worker-{k}"))
-                    .spawn(move || work(&shared))
+                    .spawn(move || work(&shared, k))
                     .expect("start a worker thread")
             })
             .collect();
@@ -104,28 +104,32 @@ impl Team {
 
     /// Run `f` on the calling thread and on at most `helpers` workers that
     /// join before the caller's `f` returns; return once no worker is
-    /// inside `f`. `f` shares its work out itself (see [`map_items`]): a
+    /// inside `f`. Each call of `f` is given its thread's place in the team:
+    /// 0 for the caller, `k` for worker `k` (`1..threads()`), the same for
+    /// every pass, so a pass can give each thread the part of the data it
+    /// had the pass before (see [`map_items`]). `f` shares its work out itself (see [`map_items`]): a
     /// pass of `k` work items has no use for more than `k − 1` helpers, and
     /// on a machine with many cores the others would only contend for the
     /// items. A panic in any thread's `f` is resumed here. A nested or
     /// concurrent call runs `f` on the calling thread alone.
-    pub fn run(&self, helpers: usize, f: &(dyn Fn() + Sync)) {
+    pub fn run(&self, helpers: usize, f: &(dyn Fn(usize) + Sync)) {
         if helpers == 0 {
-            return f();
+            return f(0);
         }
         let _caller = match self.caller.try_lock() {
             Ok(guard) => guard,
             Err(TryLockError::Poisoned(e)) => e.into_inner(),
-            Err(TryLockError::WouldBlock) => return f(),
+            Err(TryLockError::WouldBlock) => return f(0),
         };
         let shared = &*self.shared;
         // SAFETY: only the lifetime changes; the workers call the closure
         // only while they are counted inside this job, and this function
         // waits for that count to reach zero before it returns or unwinds.
         let job = unsafe {
-            std::mem::transmute::<*const (dyn Fn() + Sync + '_), *const (dyn Fn() + Sync + 'static)>(
-                f,
-            )
+            std::mem::transmute::<
+                *const (dyn Fn(usize) + Sync + '_),
+                *const (dyn Fn(usize) + Sync + 'static),
+            >(f)
         };
         *lock(&shared.job) = Some(Job(job));
         shared
@@ -137,7 +141,7 @@ impl Team {
             let _sleep = lock(&shared.sleep);
             shared.wake.notify_all();
         }
-        let mine = catch_unwind(AssertUnwindSafe(f));
+        let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
         shared.state.fetch_or(CLOSED, Ordering::AcqRel);
         let mut spins = 0u32;
         while shared.state.load(Ordering::Acquire) & INSIDE != 0 {
@@ -177,9 +181,9 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// A worker's life: join each job while it is open, spin between jobs,
-/// sleep after [`SPIN`] without one.
-fn work(shared: &Shared) {
+/// A worker's life (worker `me` of the team): join each job while it is
+/// open, spin between jobs, sleep after [`SPIN`] without one.
+fn work(shared: &Shared, me: usize) {
     // The team starts at job 0, closed; a worker that starts late must not
     // take a job posted before it ran for one it has seen.
     let mut seen = 0;
@@ -207,7 +211,7 @@ fn work(shared: &Shared) {
             let job = lock(&shared.job).expect("an open job has a closure");
             // SAFETY: see `Job` and `Team::run`: the caller waits for this
             // worker to leave before the closure goes.
-            let outcome = catch_unwind(AssertUnwindSafe(|| unsafe { (*job.0)() }));
+            let outcome = catch_unwind(AssertUnwindSafe(|| unsafe { (*job.0)(me) }));
             if let Err(panic) = outcome {
                 lock(&shared.panic).get_or_insert(panic);
             }
@@ -242,10 +246,14 @@ fn work(shared: &Shared) {
 
 /// `f` of every item, in item order: on `team`'s threads (the calling
 /// thread included) when given and there is more than one item, else here.
-/// Threads take items one at a time as they finish the last, so a thread
-/// that the machine descheduled holds up at most one item; each item's
-/// result is its own, so any reduction the caller does over them is the
-/// same for one thread or many.
+///
+/// The items are cut into one contiguous range per thread, and each thread
+/// starts on its own range (the same one every pass, so the cells it had
+/// last pass are still in its core's cache), taking items one at a time
+/// from the front. A thread that finishes its range takes items from the
+/// backs of the others', so a thread that the machine descheduled holds up
+/// at most one item. Each item's result is its own, so any reduction the
+/// caller does over them is the same for one thread or many.
 pub fn map_items<T: Send, R: Send>(
     team: Option<&Team>,
     items: impl IntoIterator<Item = T>,
@@ -256,18 +264,20 @@ pub fn map_items<T: Send, R: Send>(
         return items.into_iter().map(f).collect();
     };
     let n = items.len();
+    let parts = team.threads().min(n);
+    let ranges: Vec<Range> = (0..parts)
+        .map(|r| Range::new(r * n / parts, (r + 1) * n / parts))
+        .collect();
     let inputs: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
     let outputs: Vec<Mutex<Option<R>>> = (0..n).map(|_| Mutex::new(None)).collect();
-    let next = AtomicUsize::new(0);
-    team.run(n - 1, &|| {
-        loop {
-            let i = next.fetch_add(1, Ordering::Relaxed);
-            if i >= n {
-                break;
+    team.run(parts - 1, &|me| {
+        let home = me % parts;
+        for r in (home..parts).chain(0..home) {
+            while let Some(i) = ranges[r].take(r == home) {
+                let item = lock(&inputs[i]).take().expect("each item is taken once");
+                let result = f(item);
+                *lock(&outputs[i]) = Some(result);
             }
-            let item = lock(&inputs[i]).take().expect("each item is taken once");
-            let r = f(item);
-            *lock(&outputs[i]) = Some(r);
         }
     });
     outputs
@@ -278,6 +288,52 @@ pub fn map_items<T: Send, R: Send>(
                 .expect("every item ran")
         })
         .collect()
+}
+
+/// The items of one thread's range not yet taken, `front..back`, taken
+/// from the front by the thread it belongs to and from the back by the
+/// others. On a cache line of its own.
+#[repr(align(64))]
+struct Range {
+    /// `back << 32 | front`.
+    bounds: AtomicU64,
+}
+
+impl Range {
+    fn new(front: usize, back: usize) -> Self {
+        let (front, back) = (
+            u32::try_from(front).expect("fewer than 2^32 items"),
+            u32::try_from(back).expect("fewer than 2^32 items"),
+        );
+        Self {
+            bounds: AtomicU64::new(u64::from(back) << 32 | u64::from(front)),
+        }
+    }
+
+    /// The next item from the front (or the back), if any is left.
+    fn take(&self, front: bool) -> Option<usize> {
+        let mut bounds = self.bounds.load(Ordering::Relaxed);
+        loop {
+            let (lo, hi) = (bounds & u64::from(u32::MAX), bounds >> 32);
+            if lo >= hi {
+                return None;
+            }
+            let (next, item) = if front {
+                (bounds + 1, lo)
+            } else {
+                (bounds - (1 << 32), hi - 1)
+            };
+            match self.bounds.compare_exchange_weak(
+                bounds,
+                next,
+                Ordering::Relaxed,
+                Ordering::Relaxed,
+            ) {
+                Ok(_) => return Some(item as usize),
+                Err(now) => bounds = now,
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -360,13 +416,84 @@ mod tests {
     }
 
     #[test]
+    fn each_thread_starts_on_its_own_range_and_takes_others_from_the_back() {
+        // Two threads, 16 items: the caller's range is 0..8, the worker's
+        // 8..16. Each thread runs its own range front to back, then what is
+        // left of the other's from the back, whatever the timing.
+        let team = Team::new(2);
+        let caller = std::thread::current().id();
+        let mut worker_ran = false;
+        for _ in 0..40 {
+            let order = AtomicUsize::new(0);
+            let runs = map_items(Some(&team), 0..16usize, |i| {
+                std::thread::sleep(Duration::from_micros(300));
+                (
+                    std::thread::current().id(),
+                    order.fetch_add(1, Ordering::SeqCst),
+                    i,
+                )
+            });
+            for (who, home) in [(true, 0usize), (false, 8)] {
+                let mut mine: Vec<(usize, usize)> = runs
+                    .iter()
+                    .filter(|r| (r.0 == caller) == who)
+                    .map(|r| (r.1, r.2))
+                    .collect();
+                mine.sort();
+                let items: Vec<usize> = mine.iter().map(|m| m.1).collect();
+                let Some(&first) = items.first() else {
+                    assert!(!who, "the caller ran nothing");
+                    continue;
+                };
+                assert_eq!(first, home, "{items:?}");
+                // An ascending run from home, then a descending run.
+                let turn = items.windows(2).position(|w| w[1] != w[0] + 1);
+                if let Some(t) = turn {
+                    assert!(
+                        items[t + 1..].windows(2).all(|w| w[1] + 1 == w[0]),
+                        "{items:?}"
+                    );
+                }
+                worker_ran |= !who;
+            }
+        }
+        assert!(worker_ran, "the worker never joined");
+    }
+
+    #[test]
+    fn a_range_gives_each_item_once_from_either_end() {
+        let range = Range::new(3, 1003);
+        let taken: Vec<Vec<usize>> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..4)
+                .map(|t| {
+                    let range = &range;
+                    s.spawn(move || std::iter::from_fn(|| range.take(t % 2 == 0)).collect())
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        let mut all: Vec<usize> = taken.concat();
+        all.sort();
+        assert_eq!(all, (3..1003).collect::<Vec<_>>());
+        for (t, items) in taken.iter().enumerate() {
+            let ordered = if t % 2 == 0 {
+                items.windows(2).all(|w| w[0] < w[1])
+            } else {
+                items.windows(2).all(|w| w[0] > w[1])
+            };
+            assert!(ordered, "thread {t}");
+        }
+        assert_eq!(Range::new(5, 5).take(true), None);
+    }
+
+    #[test]
     fn a_pass_takes_no_more_workers_than_it_asks_for() {
         let team = Team::new(4);
         // Each call stays long enough (5 ms) for every worker to join,
         // waking from sleep if need be; count the threads that entered.
         let entered = |helpers: usize| {
             let count = AtomicUsize::new(0);
-            team.run(helpers, &|| {
+            team.run(helpers, &|_| {
                 count.fetch_add(1, Ordering::SeqCst);
                 std::thread::sleep(Duration::from_millis(5));
             });
