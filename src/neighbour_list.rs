@@ -5,9 +5,11 @@
 //! grid candidate each step.
 //!
 //! Why it is exact: the distance between two axes changes by at most the
-//! sum of the largest moves of their points (`|Δr| + |Δθ| l/2 + Δl/2`); with
-//! every rod's move at most `skin/2`, a pair that was `d + skin` or more
-//! apart cannot have come closer than `d`.
+//! sum of the largest moves of their points. A point at `s` along an axis
+//! of half-length `h = max(l − d, 0)/2` moves by at most
+//! `|Δr| + |Δθ| max(h, h₀) + |h − h₀|` (a grown axis's new points are within
+//! `h − h₀` of the old tip). With every rod's move at most `skin/2`, a pair
+//! that was `d + skin` or more apart cannot have come closer than `d`.
 //!
 //! A division does not need a rebuild ([`NeighbourList::note_divisions`]).
 //! Both daughters lie inside the mother's capsule, so every rod that can
@@ -140,9 +142,13 @@ impl NeighbourList {
                     return Err(i);
                 }
                 if valid {
+                    // Half-lengths of the axis now and at the reference: the
+                    // list's pairs are of axes, so only axis points count.
+                    let h = 0.5 * (l - width).max(0.0);
+                    let h0 = 0.5 * (r.len[i] - width).max(0.0);
                     let moved = (p - r.pos[i]).length()
-                        + 0.5 * (th - r.theta[i]).abs() * l.max(r.len[i])
-                        + 0.5 * (l - r.len[i]).abs();
+                        + (th - r.theta[i]).abs() * h.max(h0)
+                        + (h - h0).abs();
                     valid = moved + r.slack[i] <= limit;
                 }
             }
@@ -650,6 +656,41 @@ mod tests {
             "B is pushed away from A's daughter"
         );
         assert_forces_match_a_grid(&state, &by_list, "after the division");
+        assert_eq!(list.rebuilds, 2);
+    }
+
+    #[test]
+    fn a_rods_move_is_its_axis_points_move() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let cell = |k: u32| Entity::from_raw_u32(k).unwrap();
+        // A short rod (l = 1.2 d: an axis of half-length 0.1 d) on a long
+        // one. Turning it by 0.9 rad moves no axis point more than 0.09 d,
+        // within half the skin: the list stays, and stays exact.
+        let mut state = CellState::default();
+        state.push(cell(1), DVec2::ZERO, 0.0, 5.0, 1.0, 0);
+        state.push(cell(2), DVec2::new(0.0, 0.95), 0.0, 1.2, 1.0, 0);
+        let mut list = NeighbourList::new(0.2);
+        let mut by_list = ContactForces::default();
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        state.theta[1] += 0.9;
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!(list.rebuilds, 1, "the short rod's turn rebuilt the list");
+        assert_forces_match_a_grid(&state, &by_list, "after the turn");
+        // The same rod end-on to a third, 1.21 d from axis to axis: not
+        // listed. Growing by 0.4 d moves its tip 0.2 d towards the third,
+        // which moves 0.09 d towards it: they overlap, and only the growth
+        // counted as a move catches it.
+        let mut state = CellState::default();
+        state.push(cell(1), DVec2::ZERO, 0.0, 1.2, 1.0, 0);
+        state.push(cell(2), DVec2::new(0.1 + 1.21 + 1.0, 0.0), 0.0, 3.0, 1.0, 0);
+        let mut list = NeighbourList::new(0.2);
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!(list.pairs(), 0);
+        state.len[0] += 0.4;
+        state.pos[1].x -= 0.09;
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert!(by_list.force[1].x > 0.0, "the third is pushed away");
+        assert_forces_match_a_grid(&state, &by_list, "after the growth");
         assert_eq!(list.rebuilds, 2);
     }
 
