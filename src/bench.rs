@@ -199,6 +199,9 @@ pub struct BenchRow {
     pub listed_per_cell: f64,
     /// Neighbour-list rebuilds during the timed steps.
     pub rebuilds: u64,
+    /// Cells the neighbour list listed again on their own during the timed
+    /// steps (instead of rebuilding).
+    pub relisted: u64,
     /// Wall seconds of one bare force-kernel evaluation on the same packed
     /// data and threads (the contact loop over the listed pairs only).
     pub kernel_s: f64,
@@ -304,9 +307,10 @@ pub fn time_steps(
         world.run_schedule(SimStep);
     }
     *world.resource_mut::<StageTimes>() = StageTimes::default();
-    let rebuilds_before = world
-        .resource::<crate::neighbour_list::NeighbourList>()
-        .rebuilds;
+    let (rebuilds_before, relisted_before) = {
+        let list = world.resource::<crate::neighbour_list::NeighbourList>();
+        (list.rebuilds, list.relisted)
+    };
     let t_start = world.resource::<SimClock>().t;
     let start = Instant::now();
     let mut steps = 0;
@@ -357,10 +361,13 @@ pub fn time_steps(
     let listed = world
         .resource::<crate::neighbour_list::NeighbourList>()
         .pairs();
-    let rebuilds = world
-        .resource::<crate::neighbour_list::NeighbourList>()
-        .rebuilds
-        - rebuilds_before;
+    let (rebuilds, relisted) = {
+        let list = world.resource::<crate::neighbour_list::NeighbourList>();
+        (
+            list.rebuilds - rebuilds_before,
+            list.relisted - relisted_before,
+        )
+    };
     let mut buf = Vec::new();
     let near: usize = (0..grid.rods.len())
         .map(|k| grid.near_pairs(k, 0, &mut buf))
@@ -393,6 +400,7 @@ pub fn time_steps(
         overlap,
         listed_per_cell: 2.0 * listed as f64 / n,
         rebuilds,
+        relisted,
         kernel_s,
         full_over_kernel: wall / evaluations / kernel_s,
         mean_dt,
@@ -419,14 +427,14 @@ fn time_kernel(world: &mut World, min_evals: u64, min_seconds: f64) -> f64 {
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -448,7 +456,8 @@ impl BenchRow {
             self.rebuilds,
             self.kernel_s,
             self.full_over_kernel,
-            self.mean_dt
+            self.mean_dt,
+            self.relisted
         )
     }
 }

@@ -11,6 +11,15 @@
 //! `h − h₀` of the old tip). With every rod's move at most `skin/2`, a pair
 //! that was `d + skin` or more apart cannot have come closer than `d`.
 //!
+//! Nor does a cell that moved far while the rest did not (a short cell
+//! turning, one squeezed out of a jam): when at most [`MAX_RELISTED`] cells
+//! are past half the skin, each is listed again on its own
+//! ([`NeighbourList::update`]), with every cell whose reference axis lies
+//! within `d + skin` of its axis now (plus that cell's slack, below), and
+//! its reference becomes its present geometry. A full rebuild costs as much
+//! as several force evaluations at 25,000 cells; this is one pass over the
+//! references per cell.
+//!
 //! A division does not need a rebuild ([`NeighbourList::note_divisions`]).
 //! Both daughters lie inside the mother's capsule, so every rod that can
 //! touch a daughter is one the mother was listed with: the second daughter
@@ -42,6 +51,11 @@ pub struct NeighbourList {
     pub rebuilds: u64,
     /// Divisions taken in without a rebuild so far.
     pub patched: u64,
+    /// Cells listed again on their own, without a rebuild, so far (see
+    /// [`Self::update`]).
+    pub relisted: u64,
+    /// Cells listed again since the last rebuild.
+    moved_out: usize,
     /// Divisions noted for the next update (see [`Self::note_divisions`]).
     pending: Vec<Division>,
     /// Rods appended to the sorted order by divisions since the last
@@ -70,6 +84,19 @@ struct Reference {
     /// How far, at most, a point of the cell's axis at its reference lies
     /// from the axes the list's pairs were found for (0 after a rebuild).
     slack: Vec<f64>,
+}
+
+/// Most cells that moved past half the skin that an update lists again on
+/// their own ([`NeighbourList::update`]); more rebuild the list.
+pub const MAX_RELISTED: usize = 8;
+
+/// What a check found.
+struct Verdict {
+    /// The cells are the list's (no division or other change since).
+    same_cells: bool,
+    /// The first cells, up to `MAX_RELISTED + 1`, that moved past half the
+    /// skin (packed indices, in order); empty unless `same_cells`.
+    over: Vec<u32>,
 }
 
 /// A division, as the stage that spawned the second daughter saw it.
@@ -109,6 +136,8 @@ impl NeighbourList {
             skin,
             rebuilds: 0,
             patched: 0,
+            relisted: 0,
+            moved_out: 0,
             pending: Vec::new(),
             appended: 0,
             source: Vec::new(),
@@ -123,25 +152,28 @@ impl NeighbourList {
 
     /// Whether the list still holds every pair that can touch in `state`.
     pub fn is_valid_for(&self, state: &CellState, width: f64) -> bool {
-        self.check(state, width, None).is_ok_and(|valid| valid)
+        self.check(state, width, None)
+            .is_ok_and(|v| v.same_cells && v.over.is_empty())
     }
 
     /// One pass over `state`: `Err(i)` for the first cell `i` with a
-    /// non-finite value, else whether the list is still valid for it.
-    fn check(&self, state: &CellState, width: f64, pool: Option<&Team>) -> Result<bool, usize> {
+    /// non-finite value, else whether its cells are the list's and which
+    /// of them (packed indices, the first [`MAX_RELISTED`]` + 1`) moved
+    /// past half the skin.
+    fn check(&self, state: &CellState, width: f64, pool: Option<&Team>) -> Result<Verdict, usize> {
         let n = state.len();
         let same_cells = self.entities == state.entity && self.reference.pos.len() == n;
         let limit = 0.5 * self.skin * width;
         let r = &self.reference;
         let starts = (0..n).step_by(PASS_CHUNK);
         let parts = map_items(pool_for(pool, n), starts, |lo| {
-            let mut valid = same_cells;
+            let mut over = Vec::new();
             for i in lo..(lo + PASS_CHUNK).min(n) {
                 let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
                 if !(p.is_finite() && th.is_finite() && l.is_finite()) {
                     return Err(i);
                 }
-                if valid {
+                if same_cells && over.len() <= MAX_RELISTED {
                     // Half-lengths of the axis now and at the reference: the
                     // list's pairs are of axes, so only axis points count.
                     let h = 0.5 * (l - width).max(0.0);
@@ -149,16 +181,19 @@ impl NeighbourList {
                     let moved = (p - r.pos[i]).length()
                         + (th - r.theta[i]).abs() * h.max(h0)
                         + (h - h0).abs();
-                    valid = moved + r.slack[i] <= limit;
+                    if moved + r.slack[i] > limit {
+                        over.push(i as u32);
+                    }
                 }
             }
-            Ok(valid)
+            Ok(over)
         });
-        let mut valid = true;
+        let mut over = Vec::new();
         for part in parts {
-            valid &= part?;
+            over.extend(part?);
         }
-        Ok(valid)
+        over.truncate(MAX_RELISTED + 1);
+        Ok(Verdict { same_cells, over })
     }
 
     /// Rebuild the list for `state`.
@@ -186,6 +221,7 @@ impl NeighbourList {
         self.reference.slack.clear();
         self.reference.slack.resize(state.len(), 0.0);
         self.appended = 0;
+        self.moved_out = 0;
         let reach = width + margin;
         let n = grid.rods.len();
         let grid = &grid;
@@ -236,8 +272,11 @@ impl NeighbourList {
         Ok(())
     }
 
-    /// Make the list valid for `state` (rebuilding if needed) and set the
-    /// rods to `state`'s geometry, in the list's order.
+    /// Make the list valid for `state` and set the rods to `state`'s
+    /// geometry, in the list's order. Noted divisions are taken in, and up
+    /// to [`MAX_RELISTED`] cells that moved past half the skin are listed
+    /// again on their own; anything else that invalidates the list
+    /// rebuilds it.
     pub fn update(&mut self, state: &CellState, width: f64) -> Result<(), GridError> {
         self.update_on(state, width, None)
     }
@@ -249,18 +288,27 @@ impl NeighbourList {
         width: f64,
         pool: Option<&Team>,
     ) -> Result<(), GridError> {
-        let checked = self.check(state, width, pool);
+        let mut verdict = self
+            .check(state, width, pool)
+            .map_err(|index| GridError::NonFinite { index })?;
         let pending = std::mem::take(&mut self.pending);
-        match checked {
-            Err(index) => return Err(GridError::NonFinite { index }),
-            Ok(false) => {
-                let patched = self.take_divisions(state, width, &pending)
-                    && self.check(state, width, pool) == Ok(true);
-                if !patched {
-                    self.rebuild_on(state, width, pool)?;
+        if !(verdict.same_cells && verdict.over.is_empty()) {
+            let mut kept = true;
+            if !verdict.same_cells {
+                kept = self.take_divisions(state, width, &pending);
+                if kept {
+                    verdict = self
+                        .check(state, width, pool)
+                        .map_err(|index| GridError::NonFinite { index })?;
+                    kept = verdict.same_cells;
                 }
             }
-            Ok(true) => {}
+            if kept && !verdict.over.is_empty() {
+                kept = self.relist(state, width, &verdict.over);
+            }
+            if !kept {
+                self.rebuild_on(state, width, pool)?;
+            }
         }
         let n = state.len();
         self.rods
@@ -281,6 +329,84 @@ impl NeighbourList {
     /// module's notes); otherwise it rebuilds, as for any change of cells.
     pub fn note_divisions(&mut self, divisions: impl IntoIterator<Item = Division>) {
         self.pending.extend(divisions);
+    }
+
+    /// List again the few cells `over` (packed indices, in order) that
+    /// moved past half the skin, instead of rebuilding for all: each
+    /// one's reference becomes its geometry in `state`, and it is listed
+    /// with every cell whose reference axis lies closer to its axis than
+    /// `d + skin` plus that cell's slack (the pairs it had stay listed).
+    /// Returns false, changing nothing, for more than [`MAX_RELISTED`]
+    /// cells or when enough cells have been listed again since the last
+    /// rebuild (their sorted places no longer follow the grid); the caller
+    /// then rebuilds.
+    fn relist(&mut self, state: &CellState, width: f64, over: &[u32]) -> bool {
+        let n = state.len();
+        if over.len() > MAX_RELISTED || self.moved_out + over.len() > max_appended(n) {
+            return false;
+        }
+        let reach = width + self.skin * width;
+        let mut extra: Vec<(u32, u32)> = Vec::new();
+        for &i in over {
+            let i = i as usize;
+            let rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+            let r = &mut self.reference;
+            r.pos[i] = state.pos[i];
+            r.theta[i] = state.theta[i];
+            r.len[i] = state.len[i];
+            r.slack[i] = 0.0;
+            for j in 0..n {
+                let h = 0.5 * (r.len[j] - width).max(0.0);
+                let within = reach + r.slack[j];
+                if j == i || (r.pos[j] - rod.c).length() >= rod.h + h + within {
+                    continue;
+                }
+                let other = Rod::new(r.pos[j], r.theta[j], r.len[j], width);
+                let cp = crate::geometry::closest_points_segments(
+                    rod.c, rod.u, rod.h, other.c, other.u, other.h,
+                );
+                if (cp.on_a - cp.on_b).length() < within {
+                    let (a, b) = (self.rank[i], self.rank[j]);
+                    extra.push((a.min(b), a.max(b)));
+                }
+            }
+        }
+        extra.sort_unstable();
+        extra.dedup();
+        extra.retain(|&(k, m)| {
+            !self.partners[self.start[k as usize] as usize..self.start[k as usize + 1] as usize]
+                .contains(&m)
+        });
+        self.add_pairs(n, &extra);
+        self.moved_out += over.len();
+        self.relisted += over.len() as u64;
+        true
+    }
+
+    /// The list's pairs for `n` rods with `extra` (sorted, new) merged in.
+    fn add_pairs(&mut self, n: usize, extra: &[(u32, u32)]) {
+        if extra.is_empty() && self.start.len() == n + 1 {
+            return;
+        }
+        let old = self.start.len() - 1;
+        let mut start = Vec::with_capacity(n + 1);
+        let mut partners = Vec::with_capacity(self.partners.len() + extra.len());
+        let mut e = 0;
+        for k in 0..n {
+            start.push(partners.len() as u32);
+            if k < old {
+                partners.extend_from_slice(
+                    &self.partners[self.start[k] as usize..self.start[k + 1] as usize],
+                );
+            }
+            while e < extra.len() && extra[e].0 as usize == k {
+                partners.push(extra[e].1);
+                e += 1;
+            }
+        }
+        start.push(partners.len() as u32);
+        self.start = start;
+        self.partners = partners;
     }
 
     /// Take `divisions` into the list for `state`, whose cells are the
@@ -352,24 +478,7 @@ impl NeighbourList {
             }
         }
         extra.sort_unstable();
-        let mut start = Vec::with_capacity(n + 1);
-        let mut partners = Vec::with_capacity(self.partners.len() + extra.len());
-        let mut e = 0;
-        for k in 0..n {
-            start.push(partners.len() as u32);
-            if k < old {
-                partners.extend_from_slice(
-                    &self.partners[self.start[k] as usize..self.start[k + 1] as usize],
-                );
-            }
-            while e < extra.len() && extra[e].0 as usize == k {
-                partners.push(extra[e].1);
-                e += 1;
-            }
-        }
-        start.push(partners.len() as u32);
-        self.start = start;
-        self.partners = partners;
+        self.add_pairs(n, &extra);
         // The daughters' references and slack, from the mother's reference.
         let r = &mut self.reference;
         for (t, &i) in mothers.iter().enumerate() {
@@ -656,7 +765,9 @@ mod tests {
             "B is pushed away from A's daughter"
         );
         assert_forces_match_a_grid(&state, &by_list, "after the division");
-        assert_eq!(list.rebuilds, 2);
+        // The daughter is listed again on her own, without a rebuild.
+        assert_eq!(list.rebuilds, 1);
+        assert!(list.relisted >= 1);
     }
 
     #[test]
@@ -691,7 +802,44 @@ mod tests {
         list.forces(&state, &law, None, &mut by_list).unwrap();
         assert!(by_list.force[1].x > 0.0, "the third is pushed away");
         assert_forces_match_a_grid(&state, &by_list, "after the growth");
-        assert_eq!(list.rebuilds, 2);
+        assert_eq!((list.rebuilds, list.relisted), (1, 1));
+    }
+
+    #[test]
+    fn a_few_cells_that_moved_far_are_listed_again_and_many_rebuild_the_list() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut state = cluster(8, 300);
+        let mut list = NeighbourList::new(0.2);
+        let mut by_list = ContactForces::default();
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        // Rounds of a few cells jumping up to 0.6 d and turning, into
+        // partners they were never listed with, while the rest drift.
+        for round in 0..20 {
+            for _ in 0..rng.random_range(1..=MAX_RELISTED) {
+                let i = rng.random_range(0..state.len());
+                state.pos[i] +=
+                    DVec2::new(rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6));
+                state.theta[i] += rng.random_range(-0.3..0.3);
+            }
+            for i in 0..state.len() {
+                state.pos[i] += DVec2::new(rng.random_range(-0.002..0.002), 0.0);
+            }
+            list.forces(&state, &law, None, &mut by_list).unwrap();
+            assert_forces_match_a_grid(&state, &by_list, &format!("round {round}"));
+        }
+        // Rebuilds come only when the cells listed again since the last one
+        // reach `max_appended` (20 here, against about 90 moved).
+        assert!(list.relisted >= 20, "{} listed again", list.relisted);
+        let rebuilds = list.rebuilds;
+        assert!(rebuilds <= 10, "{rebuilds} rebuilds in 20 rounds");
+        // More than MAX_RELISTED cells past half the skin: a rebuild.
+        for i in 0..=MAX_RELISTED {
+            state.pos[i].x += 0.3;
+        }
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_forces_match_a_grid(&state, &by_list, "many moved");
+        assert_eq!(list.rebuilds, rebuilds + 1);
     }
 
     #[test]
@@ -744,7 +892,7 @@ mod tests {
         let pool = Team::new(3);
         let (mut one, mut many) = (NeighbourList::new(0.2), NeighbourList::new(0.2));
         let (mut f1, mut f2) = (ContactForces::default(), ContactForces::default());
-        for round in 0..3 {
+        for round in 0..4 {
             one.forces(&state, &law, None, &mut f1).unwrap();
             many.forces(&state, &law, Some(&pool), &mut f2).unwrap();
             assert_eq!(one.start, many.start, "round {round}");
@@ -753,11 +901,15 @@ mod tests {
             assert_eq!(f1.force, f2.force, "round {round}");
             assert_eq!(f1.torque, f2.torque, "round {round}");
             assert_eq!(f1.max_overlap, f2.max_overlap);
-            // A move past the skin on one cell: both rebuild.
-            state.pos[round * 100] += DVec2::new(0.3, 0.0);
+            // Moves past the skin: of one cell (both list it again), or
+            // of more than MAX_RELISTED (both rebuild).
+            let moved = if round == 1 { 1 } else { MAX_RELISTED + 1 };
+            for i in 0..moved {
+                state.pos[round * 100 + i] += DVec2::new(0.3, 0.0);
+            }
         }
-        assert_eq!(one.rebuilds, 3);
-        assert_eq!(many.rebuilds, 3);
+        assert_eq!((one.rebuilds, one.relisted), (3, 1));
+        assert_eq!((many.rebuilds, many.relisted), (3, 1));
         // Contacts collected on the pool: those of the serial visit, in its order.
         let mut serial = Vec::new();
         one.for_each_contact(&state, &law, |i, j, c| serial.push((i, j, c)))
