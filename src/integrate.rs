@@ -552,14 +552,42 @@ impl RkcStages {
         } = self;
         let n = y0.len();
         let pool = crate::mechanics::pool_for(dynamics.pool, n);
-        // Y1 = Y0 + μ̃1 h F0 (lengths follow at their own linear rate).
+        // Y1 = Y0 + μ̃1 h F0 (lengths follow at their own linear rate), and
+        // Y0 as the stage before it: one pass on the pool.
         let mu1 = b[1] * w1;
-        prev2.clone_from(y0);
-        prev.clone_from(y0);
-        for (i, &(v, w)) in f0.iter().enumerate() {
-            prev.pos[i] += mu1 * h * v;
-            prev.theta[i] += mu1 * h * w;
-            prev.len[i] += mu1 * h * y0.rate[i];
+        prev.resize(n);
+        prev2.resize(n);
+        {
+            let items = prev
+                .slices_mut()
+                .chunks(PASS_CHUNK)
+                .into_iter()
+                .zip(prev2.slices_mut().chunks(PASS_CHUNK))
+                .enumerate();
+            let (y0, f0) = (&*y0, &*f0);
+            map_items(pool, items, |(c, (one, two))| {
+                let lo = c * PASS_CHUNK;
+                let hi = lo + one.len();
+                for to in [&mut *two.entity, &mut *one.entity] {
+                    to.copy_from_slice(&y0.entity[lo..hi]);
+                }
+                for to in [&mut *two.rate, &mut *one.rate] {
+                    to.copy_from_slice(&y0.rate[lo..hi]);
+                }
+                for to in [&mut *two.pop, &mut *one.pop] {
+                    to.copy_from_slice(&y0.pop[lo..hi]);
+                }
+                two.pos.copy_from_slice(&y0.pos[lo..hi]);
+                two.theta.copy_from_slice(&y0.theta[lo..hi]);
+                two.len.copy_from_slice(&y0.len[lo..hi]);
+                for k in 0..one.len() {
+                    let i = lo + k;
+                    let (v, w) = f0[i];
+                    one.pos[k] = y0.pos[i] + mu1 * h * v;
+                    one.theta[k] = y0.theta[i] + mu1 * h * w;
+                    one.len[k] = y0.len[i] + mu1 * h * y0.rate[i];
+                }
+            });
         }
         for j in 2..=s {
             let mu = 2.0 * b[j] * w0 / b[j - 1];

@@ -162,18 +162,22 @@ impl NeighbourList {
     /// past half the skin.
     fn check(&self, state: &CellState, width: f64, pool: Option<&Team>) -> Result<Verdict, usize> {
         let n = state.len();
-        let same_cells = self.entities == state.entity && self.reference.pos.len() == n;
+        // Whether the cells are the list's is decided chunk by chunk, in
+        // the same pass (a comparison of every entity is not free).
+        let same_count = self.entities.len() == n && self.reference.pos.len() == n;
         let limit = 0.5 * self.skin * width;
         let r = &self.reference;
         let starts = (0..n).step_by(PASS_CHUNK);
         let parts = map_items(pool_for(pool, n), starts, |lo| {
+            let hi = (lo + PASS_CHUNK).min(n);
+            let same = same_count && self.entities[lo..hi] == state.entity[lo..hi];
             let mut over = Vec::new();
-            for i in lo..(lo + PASS_CHUNK).min(n) {
+            for i in lo..hi {
                 let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
                 if !(p.is_finite() && th.is_finite() && l.is_finite()) {
                     return Err(i);
                 }
-                if same_cells && over.len() <= MAX_RELISTED {
+                if same && over.len() <= MAX_RELISTED {
                     // Half-lengths of the axis now and at the reference: the
                     // list's pairs are of axes, so only axis points count.
                     let h = 0.5 * (l - width).max(0.0);
@@ -186,11 +190,17 @@ impl NeighbourList {
                     }
                 }
             }
-            Ok(over)
+            Ok((same, over))
         });
+        let mut same_cells = same_count;
         let mut over = Vec::new();
         for part in parts {
-            over.extend(part?);
+            let (same, part) = part?;
+            same_cells &= same;
+            over.extend(part);
+        }
+        if !same_cells {
+            over.clear();
         }
         over.truncate(MAX_RELISTED + 1);
         Ok(Verdict { same_cells, over })

@@ -152,6 +152,21 @@ impl<'a> CellSlicesMut<'a> {
             },
         )
     }
+
+    /// The range cut into pieces of `size` cells (the last may be shorter).
+    pub fn chunks(self, size: usize) -> Vec<Self> {
+        let mut pieces = Vec::with_capacity(self.len().div_ceil(size.max(1)));
+        let mut rest = self;
+        while rest.len() > size {
+            let (piece, tail) = rest.split_at(size);
+            pieces.push(piece);
+            rest = tail;
+        }
+        if !rest.is_empty() {
+            pieces.push(rest);
+        }
+        pieces
+    }
 }
 
 /// A rod as the contact kernel sees it: centre, unit axis, axis half-length.
