@@ -475,6 +475,40 @@ mod tests {
     use rand::{RngExt, SeedableRng};
 
     #[test]
+    fn cell_slices_cut_into_chunks_cover_every_cell_once() {
+        let mut state = CellState::default();
+        for k in 0..10u32 {
+            state.push(
+                Entity::from_raw_u32(k + 1).unwrap(),
+                DVec2::new(k as f64, 0.0),
+                0.1 * k as f64,
+                1.0 + k as f64,
+                0.5,
+                (k % 2) as u16,
+            );
+        }
+        for (size, lens) in [(4, vec![4, 4, 2]), (5, vec![5, 5]), (20, vec![10])] {
+            let pieces = state.slices_mut().chunks(size);
+            assert_eq!(pieces.iter().map(|p| p.len()).collect::<Vec<_>>(), lens);
+            for (c, piece) in pieces.into_iter().enumerate() {
+                for k in 0..piece.len() {
+                    let i = c * size + k;
+                    assert_eq!(piece.pos[k].x, i as f64);
+                    assert_eq!(piece.entity[k], Entity::from_raw_u32(i as u32 + 1).unwrap());
+                    piece.len[k] = -1.0;
+                }
+            }
+            assert!(state.len.iter().all(|&l| l == -1.0));
+            state
+                .len
+                .iter_mut()
+                .enumerate()
+                .for_each(|(k, l)| *l = 1.0 + k as f64);
+        }
+        assert!(CellState::default().slices_mut().chunks(4).is_empty());
+    }
+
+    #[test]
     fn grid_finds_every_pair_within_range() {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
         let mut state = CellState::default();
