@@ -513,11 +513,36 @@ pub struct RkcStages {
     stage_slopes: Vec<(DVec2, f64)>,
 }
 
+/// `to = from.clone()`, in ranges of [`PASS_CHUNK`] cells on `pool`'s
+/// threads (from [`crate::mechanics::PARALLEL_MIN_CELLS`] cells).
+fn copy_state(to: &mut CellState, from: &CellState, pool: Option<&Team>) {
+    let n = from.len();
+    to.resize(n);
+    let items = to.slices_mut().chunks(PASS_CHUNK).into_iter().enumerate();
+    map_items(crate::mechanics::pool_for(pool, n), items, |(c, to)| {
+        let lo = c * PASS_CHUNK;
+        let hi = lo + to.len();
+        to.entity.copy_from_slice(&from.entity[lo..hi]);
+        to.pos.copy_from_slice(&from.pos[lo..hi]);
+        to.theta.copy_from_slice(&from.theta[lo..hi]);
+        to.len.copy_from_slice(&from.len[lo..hi]);
+        to.rate.copy_from_slice(&from.rate[lo..hi]);
+        to.pop.copy_from_slice(&from.pop[lo..hi]);
+    });
+}
+
 impl RkcStages {
-    /// Take `state`, with contact forces `forces`, as the step's start.
-    pub fn start(&mut self, state: &CellState, forces: &ContactForces, friction: f64) {
-        self.y0.clone_from(state);
-        slopes(state, forces, friction, &mut self.f0);
+    /// Take `state`, with contact forces `forces`, as the step's start
+    /// (copied on `pool`'s threads when given).
+    pub fn start(
+        &mut self,
+        state: &CellState,
+        forces: &ContactForces,
+        friction: f64,
+        pool: Option<&Team>,
+    ) {
+        copy_state(&mut self.y0, state, pool);
+        slopes_on(state, forces, friction, &mut self.f0, pool);
     }
 
     /// One RKC2 step of size `h` with `s ≥ 2` stages from the start: writes
@@ -657,8 +682,8 @@ impl RkcStages {
     }
 
     /// Put `state` back to the step's start.
-    pub fn restore(&self, state: &mut CellState) {
-        state.clone_from(&self.y0);
+    pub fn restore(&self, state: &mut CellState, pool: Option<&Team>) {
+        copy_state(state, &self.y0, pool);
     }
 }
 
@@ -693,8 +718,12 @@ impl Rkc {
         h: f64,
         s: usize,
     ) -> Result<f64, StepError> {
-        self.stages
-            .start(state, dynamics.forces, dynamics.physics.friction);
+        self.stages.start(
+            state,
+            dynamics.forces,
+            dynamics.physics.friction,
+            dynamics.pool,
+        );
         self.stages.advance(state, dynamics, h, s)
     }
 }
@@ -1018,7 +1047,8 @@ impl Stepper for AdaptiveRkc {
         max_dt: f64,
     ) -> Result<StepReport, StepError> {
         let friction = dynamics.physics.friction;
-        self.stages.start(state, dynamics.forces, friction);
+        self.stages
+            .start(state, dynamics.forces, friction, dynamics.pool);
         let stale = match self.estimate {
             SpectralEstimate::Gershgorin => true,
             SpectralEstimate::PowerIteration => self.rho_age.is_none_or(|a| a >= RHO_REFRESH),
@@ -1049,7 +1079,7 @@ impl Stepper for AdaptiveRkc {
             let Ok(max_move) = trial else {
                 // A stage left the finite range: far too large a step.
                 rejected += 1;
-                self.stages.restore(state);
+                self.stages.restore(state, dynamics.pool);
                 self.dt = h * 0.1;
                 continue;
             };
@@ -1103,7 +1133,7 @@ impl Stepper for AdaptiveRkc {
                 });
             }
             rejected += 1;
-            self.stages.restore(state);
+            self.stages.restore(state, dynamics.pool);
             self.dt = if !finite {
                 h * 0.1
             } else if err > 1.0 {
