@@ -519,16 +519,20 @@ fn copy_state(to: &mut CellState, from: &CellState, pool: Option<&Team>) {
     let n = from.len();
     to.resize(n);
     let items = to.slices_mut().chunks(PASS_CHUNK).into_iter().enumerate();
-    map_items(crate::mechanics::pool_for(pool, n), items, |(c, to)| {
-        let lo = c * PASS_CHUNK;
-        let hi = lo + to.len();
-        to.entity.copy_from_slice(&from.entity[lo..hi]);
-        to.pos.copy_from_slice(&from.pos[lo..hi]);
-        to.theta.copy_from_slice(&from.theta[lo..hi]);
-        to.len.copy_from_slice(&from.len[lo..hi]);
-        to.rate.copy_from_slice(&from.rate[lo..hi]);
-        to.pop.copy_from_slice(&from.pop[lo..hi]);
+    map_items(crate::mechanics::pool_for(pool, n), items, |(c, mut to)| {
+        copy_cells(&mut to, from, c * PASS_CHUNK);
     });
+}
+
+/// Cells `lo..lo + to.len()` of `from` into `to`.
+fn copy_cells(to: &mut crate::neighbours::CellSlicesMut<'_>, from: &CellState, lo: usize) {
+    let hi = lo + to.len();
+    to.entity.copy_from_slice(&from.entity[lo..hi]);
+    to.pos.copy_from_slice(&from.pos[lo..hi]);
+    to.theta.copy_from_slice(&from.theta[lo..hi]);
+    to.len.copy_from_slice(&from.len[lo..hi]);
+    to.rate.copy_from_slice(&from.rate[lo..hi]);
+    to.pop.copy_from_slice(&from.pop[lo..hi]);
 }
 
 impl RkcStages {
@@ -590,21 +594,10 @@ impl RkcStages {
                 .zip(prev2.slices_mut().chunks(PASS_CHUNK))
                 .enumerate();
             let (y0, f0) = (&*y0, &*f0);
-            map_items(pool, items, |(c, (one, two))| {
+            map_items(pool, items, |(c, (mut one, mut two))| {
                 let lo = c * PASS_CHUNK;
-                let hi = lo + one.len();
-                for to in [&mut *two.entity, &mut *one.entity] {
-                    to.copy_from_slice(&y0.entity[lo..hi]);
-                }
-                for to in [&mut *two.rate, &mut *one.rate] {
-                    to.copy_from_slice(&y0.rate[lo..hi]);
-                }
-                for to in [&mut *two.pop, &mut *one.pop] {
-                    to.copy_from_slice(&y0.pop[lo..hi]);
-                }
-                two.pos.copy_from_slice(&y0.pos[lo..hi]);
-                two.theta.copy_from_slice(&y0.theta[lo..hi]);
-                two.len.copy_from_slice(&y0.len[lo..hi]);
+                copy_cells(&mut two, y0, lo);
+                copy_cells(&mut one, y0, lo);
                 for k in 0..one.len() {
                     let i = lo + k;
                     let (v, w) = f0[i];

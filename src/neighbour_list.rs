@@ -795,7 +795,11 @@ mod tests {
         list.forces(&state, &law, None, &mut by_list).unwrap();
         state.theta[1] += 0.9;
         list.forces(&state, &law, None, &mut by_list).unwrap();
-        assert_eq!(list.rebuilds, 1, "the short rod's turn rebuilt the list");
+        assert_eq!(
+            (list.rebuilds, list.relisted),
+            (1, 0),
+            "the short rod's turn counted as a move past half the skin"
+        );
         assert_forces_match_a_grid(&state, &by_list, "after the turn");
         // The same rod end-on to a third, 1.21 d from axis to axis: not
         // listed. Growing by 0.4 d moves its tip 0.2 d towards the third,

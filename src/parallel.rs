@@ -107,10 +107,10 @@ impl Team {
     /// inside `f`. Each call of `f` is given its thread's place in the team:
     /// 0 for the caller, `k` for worker `k` (`1..threads()`), the same for
     /// every pass, so a pass can give each thread the part of the data it
-    /// had the pass before (see [`map_items`]). `f` shares its work out itself (see [`map_items`]): a
-    /// pass of `k` work items has no use for more than `k − 1` helpers, and
-    /// on a machine with many cores the others would only contend for the
-    /// items. A panic in any thread's `f` is resumed here. A nested or
+    /// had the pass before. `f` shares its work out itself (see
+    /// [`map_items`]): a pass of `k` work items has no use for more than
+    /// `k − 1` helpers, and on a machine with many cores the others would
+    /// only contend for the items. A panic in any thread's `f` is resumed here. A nested or
     /// concurrent call runs `f` on the calling thread alone.
     pub fn run(&self, helpers: usize, f: &(dyn Fn(usize) + Sync)) {
         if helpers == 0 {
