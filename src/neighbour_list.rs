@@ -156,11 +156,16 @@ impl NeighbourList {
             .is_ok_and(|v| v.same_cells && v.over.is_empty())
     }
 
-    /// One pass over `state`: `Err(i)` for the first cell `i` with a
-    /// non-finite value, else whether its cells are the list's and which
+    /// One pass over `state`: [`GridError::NonFinite`] for the first cell
+    /// with a non-finite value, else whether its cells are the list's and which
     /// of them (packed indices, the first [`MAX_RELISTED`]` + 1`) moved
     /// past half the skin.
-    fn check(&self, state: &CellState, width: f64, pool: Option<&Team>) -> Result<Verdict, usize> {
+    fn check(
+        &self,
+        state: &CellState,
+        width: f64,
+        pool: Option<&Team>,
+    ) -> Result<Verdict, GridError> {
         let n = state.len();
         // Whether the cells are the list's is decided chunk by chunk, in
         // the same pass (a comparison of every entity is not free).
@@ -175,7 +180,7 @@ impl NeighbourList {
             for i in lo..hi {
                 let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
                 if !(p.is_finite() && th.is_finite() && l.is_finite()) {
-                    return Err(i);
+                    return Err(GridError::NonFinite { index: i });
                 }
                 if same && over.len() <= MAX_RELISTED {
                     // Half-lengths of the axis now and at the reference: the
@@ -298,18 +303,14 @@ impl NeighbourList {
         width: f64,
         pool: Option<&Team>,
     ) -> Result<(), GridError> {
-        let mut verdict = self
-            .check(state, width, pool)
-            .map_err(|index| GridError::NonFinite { index })?;
+        let mut verdict = self.check(state, width, pool)?;
         let pending = std::mem::take(&mut self.pending);
         if !(verdict.same_cells && verdict.over.is_empty()) {
             let mut kept = true;
             if !verdict.same_cells {
                 kept = self.take_divisions(state, width, &pending);
                 if kept {
-                    verdict = self
-                        .check(state, width, pool)
-                        .map_err(|index| GridError::NonFinite { index })?;
+                    verdict = self.check(state, width, pool)?;
                     kept = verdict.same_cells;
                 }
             }
