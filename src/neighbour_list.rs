@@ -176,6 +176,15 @@ impl NeighbourList {
         let parts = map_items(pool_for(pool, n), starts, |lo| {
             let hi = (lo + PASS_CHUNK).min(n);
             let same = same_count && self.entities[lo..hi] == state.entity[lo..hi];
+            // Nearly always every value is finite and no cell is past the
+            // limit: a branch-free pass in vector lanes says so, and only a
+            // chunk where it does not runs the loop below, which finds the
+            // cells.
+            if !(same && self.any_over_or_non_finite(state, width, lo..hi)
+                || !same && any_non_finite(state, lo..hi))
+            {
+                return Ok((same, Vec::new()));
+            }
             let mut over = Vec::new();
             for i in lo..hi {
                 let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
@@ -209,6 +218,42 @@ impl NeighbourList {
         }
         over.truncate(MAX_RELISTED + 1);
         Ok(Verdict { same_cells, over })
+    }
+
+    /// Whether some cell of `range` has a non-finite value or moved past
+    /// half the skin: [`Self::check`]'s test, without branches.
+    #[inline(always)]
+    fn any_over_or_non_finite(
+        &self,
+        state: &CellState,
+        width: f64,
+        range: std::ops::Range<usize>,
+    ) -> bool {
+        let limit = 0.5 * self.skin * width;
+        let r = &self.reference;
+        let (pos, theta, len) = (
+            &state.pos[range.clone()],
+            &state.theta[range.clone()],
+            &state.len[range.clone()],
+        );
+        let (pos0, theta0, len0, slack) = (
+            &r.pos[range.clone()],
+            &r.theta[range.clone()],
+            &r.len[range.clone()],
+            &r.slack[range],
+        );
+        let mut flagged = false;
+        for i in 0..pos.len() {
+            let (p, th, l) = (pos[i], theta[i], len[i]);
+            let h = 0.5 * (l - width).max(0.0);
+            let h0 = 0.5 * (len0[i] - width).max(0.0);
+            let moved =
+                (p - pos0[i]).length() + (th - theta0[i]).abs() * h.max(h0) + (h - h0).abs();
+            // A non-finite value makes `moved` NaN or infinite, except a
+            // NaN length, which `max` drops.
+            flagged |= (moved + slack[i] > limit) | moved.is_nan() | !l.is_finite();
+        }
+        flagged
     }
 
     /// Rebuild the list for `state`.
@@ -593,6 +638,25 @@ impl NeighbourList {
     }
 }
 
+/// Whether some cell of `range` has a non-finite position, angle or length
+/// (without branches, in vector lanes).
+#[inline(always)]
+fn any_non_finite(state: &CellState, range: std::ops::Range<usize>) -> bool {
+    let (pos, theta, len) = (
+        &state.pos[range.clone()],
+        &state.theta[range.clone()],
+        &state.len[range],
+    );
+    let mut bad = false;
+    for i in 0..pos.len() {
+        bad |= !(pos[i].x.is_finite()
+            & pos[i].y.is_finite()
+            & theta[i].is_finite()
+            & len[i].is_finite());
+    }
+    bad
+}
+
 /// Distance from `p` to `rod`'s axis segment.
 fn distance_to_axis(rod: &Rod, p: glam::DVec2) -> f64 {
     let s = (p - rod.c).dot(rod.u).clamp(-rod.h, rod.h);
@@ -949,6 +1013,46 @@ mod tests {
         state.theta[n - 5] = f64::NAN;
         let e = many.forces(&state, &law, Some(&pool), &mut f2).unwrap_err();
         assert_eq!(e, GridError::NonFinite { index: n - 5 });
+    }
+
+    #[test]
+    fn every_non_finite_value_is_reported_with_its_index() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut base = cluster(7, 3 * PASS_CHUNK / 2);
+        let n = base.len();
+        // Short cells: a NaN length read as an axis of 0 is then no move
+        // past the skin, which would hide it.
+        for i in n - 6..n {
+            base.len[i] = 1.1;
+        }
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for field in 0..4 {
+                // With the list's cells (the move test's pass) and with a
+                // changed cell (the finiteness pass alone).
+                for changed in [false, true] {
+                    let mut list = NeighbourList::new(0.2);
+                    let mut out = ContactForces::default();
+                    list.forces(&base, &law, None, &mut out).unwrap();
+                    let mut state = base.clone();
+                    let i = n - 3 - field;
+                    match field {
+                        0 => state.pos[i].x = bad,
+                        1 => state.pos[i].y = bad,
+                        2 => state.theta[i] = bad,
+                        _ => state.len[i] = bad,
+                    }
+                    if changed {
+                        state.entity[0] = Entity::from_raw_u32(99_999).unwrap();
+                    }
+                    let e = list.forces(&state, &law, None, &mut out).unwrap_err();
+                    assert_eq!(
+                        e,
+                        GridError::NonFinite { index: i },
+                        "{bad} in field {field}, changed {changed}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
