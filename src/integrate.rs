@@ -510,7 +510,6 @@ pub struct RkcStages {
     pub f0: Vec<(DVec2, f64)>,
     prev: CellState,
     prev2: CellState,
-    stage_slopes: Vec<(DVec2, f64)>,
 }
 
 /// `to = from.clone()`, in ranges of [`PASS_CHUNK`] cells on `pool`'s
@@ -577,7 +576,6 @@ impl RkcStages {
             f0,
             prev,
             prev2,
-            stage_slopes,
         } = self;
         let n = y0.len();
         let pool = crate::mechanics::pool_for(dynamics.pool, n);
@@ -613,47 +611,36 @@ impl RkcStages {
             let mu_t = 2.0 * b[j] * w1 / b[j - 1];
             let gamma_t = -a(j - 1) * mu_t;
             let forces = dynamics.forces_at(prev)?;
-            slopes_on(prev, forces, friction, stage_slopes, pool);
             let c0 = 1.0 - mu - nu;
             // Cell by cell, in fixed chunks on the pool: the same
-            // arithmetic for any number of threads.
-            let items = prev
-                .chunks_mut(PASS_CHUNK)
-                .zip(prev2.chunks_mut(PASS_CHUNK))
-                .enumerate();
-            let (y0, f0, stage_slopes) = (&*y0, &*f0, &*stage_slopes);
-            map_items(
-                pool,
-                items,
-                |(c, ((pos, theta, len, _), (pos2, theta2, len2, _)))| {
-                    for k in 0..pos.len() {
-                        let i = c * PASS_CHUNK + k;
-                        let (fv, fw) = stage_slopes[i];
-                        let (gv, gw) = f0[i];
-                        let next_pos = c0 * y0.pos[i]
-                            + mu * pos[k]
-                            + nu * pos2[k]
-                            + mu_t * h * fv
-                            + gamma_t * h * gv;
-                        let next_theta = c0 * y0.theta[i]
-                            + mu * theta[k]
-                            + nu * theta2[k]
-                            + mu_t * h * fw
-                            + gamma_t * h * gw;
-                        let next_len = c0 * y0.len[i]
-                            + mu * len[k]
-                            + nu * len2[k]
-                            + (mu_t + gamma_t) * h * y0.rate[i];
-                        // Shift: prev2 <- prev, prev <- next.
-                        pos2[k] = pos[k];
-                        theta2[k] = theta[k];
-                        len2[k] = len[k];
-                        pos[k] = next_pos;
-                        theta[k] = next_theta;
-                        len[k] = next_len;
-                    }
-                },
-            );
+            // arithmetic for any number of threads. The stage's slopes are
+            // taken from its forces on the way (as `slopes_on` would), and
+            // the next stage overwrites the one before last, which it no
+            // longer needs: then the two swap.
+            let items = prev2.chunks_mut(PASS_CHUNK).enumerate();
+            let (y0, f0, one) = (&*y0, &*f0, &*prev);
+            map_items(pool, items, |(c, (pos2, theta2, len2, _))| {
+                for k in 0..pos2.len() {
+                    let i = c * PASS_CHUNK + k;
+                    let (fv, fw) = motion(forces.force[i], forces.torque[i], one.len[i], friction);
+                    let (gv, gw) = f0[i];
+                    pos2[k] = c0 * y0.pos[i]
+                        + mu * one.pos[i]
+                        + nu * pos2[k]
+                        + mu_t * h * fv
+                        + gamma_t * h * gv;
+                    theta2[k] = c0 * y0.theta[i]
+                        + mu * one.theta[i]
+                        + nu * theta2[k]
+                        + mu_t * h * fw
+                        + gamma_t * h * gw;
+                    len2[k] = c0 * y0.len[i]
+                        + mu * one.len[i]
+                        + nu * len2[k]
+                        + (mu_t + gamma_t) * h * y0.rate[i];
+                }
+            });
+            std::mem::swap(prev, prev2);
         }
         let (y0, prev) = (&*y0, &*prev);
         let items = state.chunks_mut(PASS_CHUNK).enumerate();
