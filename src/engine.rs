@@ -238,13 +238,21 @@ type PackTable<'a> = (
 
 /// Pack every cell into `state`, in ECS query order: table by table, each
 /// cut into ranges of [`PASS_CHUNK`] cells that `pool`'s threads copy (from
-/// 512 cells, see [`pool_for`]).
-pub fn pack_cells(cells: &PackQuery, state: &mut CellState, pool: Option<&Team>) {
+/// 512 cells, see [`pool_for`]). With `compare`, returns whether every
+/// cell's entity, position, angle and length were already in `state`, bit
+/// for bit (otherwise false).
+pub fn pack_cells(
+    cells: &PackQuery,
+    state: &mut CellState,
+    pool: Option<&Team>,
+    compare: bool,
+) -> bool {
     let tables: Vec<PackTable> = cells
         .contiguous_iter()
         .expect("the packed components are stored in tables")
         .collect();
     let n = tables.iter().map(|t| t.0.len()).sum();
+    let compare = compare && state.len() == n;
     state.resize(n);
     let mut rest = state.slices_mut();
     let mut items = Vec::new();
@@ -260,9 +268,16 @@ pub fn pack_cells(cells: &PackQuery, state: &mut CellState, pool: Option<&Team>)
             from += PASS_CHUNK;
         }
     }
-    map_items(pool_for(pool, n), items, |(to, table, from)| {
+    let same = map_items(pool_for(pool, n), items, |(to, table, from)| {
         let (entity, pos, theta, len, rate, pop) = table;
         let range = from..from + to.len();
+        let same_bits = |a: f64, b: f64| a.to_bits() == b.to_bits();
+        let same = compare
+            && *to.entity == entity[range.clone()]
+            && (to.pos.iter().zip(&pos[range.clone()]))
+                .all(|(a, p)| same_bits(a.x, p.0.x) && same_bits(a.y, p.0.y))
+            && (to.theta.iter().zip(&theta[range.clone()])).all(|(a, o)| same_bits(*a, o.0))
+            && (to.len.iter().zip(&len[range.clone()])).all(|(a, l)| same_bits(*a, l.0));
         to.entity.copy_from_slice(&entity[range.clone()]);
         for (x, p) in to.pos.iter_mut().zip(&pos[range.clone()]) {
             *x = p.0;
@@ -284,7 +299,9 @@ pub fn pack_cells(cells: &PackQuery, state: &mut CellState, pool: Option<&Team>)
         for (x, p) in to.pop.iter_mut().zip(&pop[range]) {
             *x = p.0;
         }
+        same
     });
+    compare && same.into_iter().all(|s| s)
 }
 
 /// The first cell whose position, angle or length is not finite, found in
@@ -301,6 +318,28 @@ fn first_non_finite(state: &CellState, pool: Option<&Team>) -> Option<usize> {
     .into_iter()
     .flatten()
     .next()
+}
+
+/// Forces carried from one step to the next ("first same as last"). When a
+/// stepper's last evaluation was at the state it wrote back (adaptive-rkc's
+/// error estimate, [`crate::integrate::StepReport::forces_at_end`]), those
+/// forces become the [`ContactForces`] resource; if nothing changed the
+/// cells before the next step (no division, no other system writing their
+/// positions, angles or lengths: the packing compares every bit), that step
+/// starts from them instead of evaluating them again. They are the same
+/// bits: the list that evaluated them is the one the step would use.
+#[derive(Resource, Default)]
+pub struct CarriedForces {
+    /// The [`ContactForces`] resource holds the forces at the cells as the
+    /// last step wrote them back.
+    carried: bool,
+    /// This step starts from them.
+    reused: bool,
+    /// Steps that started from carried forces, so far.
+    pub reuses: u64,
+    /// The buffer the stepper evaluates intermediate states into, kept
+    /// between steps.
+    spare: ContactForces,
 }
 
 /// The query [`integrate_cells`] writes the stepped state back through.
@@ -390,14 +429,22 @@ pub fn rebuild_neighbour_grid(
     (physics, workers): (Res<Physics>, Res<Workers>),
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
-    mut count: ResMut<CellCount>,
+    (mut count, mut carry): (ResMut<CellCount>, ResMut<CarriedForces>),
 ) {
     let start = Instant::now();
-    pack_cells(&cells, &mut state, workers.pool.as_ref());
+    let carried = std::mem::take(&mut carry.carried);
+    let unchanged = pack_cells(&cells, &mut state, workers.pool.as_ref(), carried);
     count.0 = state.len();
-    list.note_divisions(divisions.0.drain(..));
-    if let Err(e) = list.update_on(&state, physics.width, workers.pool.as_ref()) {
-        failure.0.get_or_insert(e.to_string());
+    // The list evaluated the carried forces at these very cells, so it is
+    // valid for them as it stands.
+    carry.reused = unchanged && divisions.0.is_empty();
+    if carry.reused {
+        carry.reuses += 1;
+    } else {
+        list.note_divisions(divisions.0.drain(..));
+        if let Err(e) = list.update_on(&state, physics.width, workers.pool.as_ref()) {
+            failure.0.get_or_insert(e.to_string());
+        }
     }
     times.grid += start.elapsed();
 }
@@ -409,7 +456,11 @@ pub fn apply_contact_forces(
     workers: Res<Workers>,
     mut forces: ResMut<ContactForces>,
     mut times: ResMut<StageTimes>,
+    carry: Res<CarriedForces>,
 ) {
+    if carry.reused {
+        return;
+    }
     let start = Instant::now();
     list.evaluate(&law.0, workers.pool.as_ref(), &mut forces);
     times.forces += start.elapsed();
@@ -449,7 +500,7 @@ pub fn time_to_next_event(
 #[allow(clippy::too_many_arguments)]
 pub fn integrate_cells(
     mut state: ResMut<CellState>,
-    forces: Res<ContactForces>,
+    mut forces: ResMut<ContactForces>,
     physics: Res<Physics>,
     law: Res<Law>,
     workers: Res<Workers>,
@@ -460,15 +511,24 @@ pub fn integrate_cells(
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
     guard: Option<Res<StepGuard>>,
-    (populations, frames): (Res<crate::params::Populations>, Res<FrameClock>),
+    (populations, frames, mut carry): (
+        Res<crate::params::Populations>,
+        Res<FrameClock>,
+        ResMut<CarriedForces>,
+    ),
 ) {
     let guard = guard.map_or_else(StepGuard::default, |g| *g);
+    let reused = std::mem::take(&mut carry.reused);
     if failure.0.is_some() {
         return;
     }
     let start = Instant::now();
-    let mut dynamics =
-        Dynamics::new(&physics, &law.0, workers.pool.as_ref(), &forces).with_list(&mut list);
+    let spare = std::mem::take(&mut carry.spare);
+    let mut dynamics = Dynamics::new(&physics, &law.0, workers.pool.as_ref(), &forces)
+        .with_list(&mut list)
+        .with_scratch(spare);
+    // Carried forces cost this step nothing.
+    dynamics.evaluations = u32::from(!reused);
     let max_dt = if stepper.0.lands_on_events() {
         time_to_next_event(
             &state,
@@ -480,7 +540,10 @@ pub fn integrate_cells(
     } else {
         f64::INFINITY
     };
-    let report = match stepper.0.step(&mut state, &mut dynamics, max_dt) {
+    let result = stepper.0.step(&mut state, &mut dynamics, max_dt);
+    carry.spare = dynamics.take_scratch();
+    drop(dynamics);
+    let report = match result {
         Ok(r) => r,
         Err(e) => {
             failure.0 = Some(e.message);
@@ -526,6 +589,10 @@ pub fn integrate_cells(
         return;
     }
     write_back(&mut cells, &state, workers.pool.as_ref());
+    if report.forces_at_end {
+        std::mem::swap(&mut *forces, &mut carry.spare);
+        carry.carried = true;
+    }
     clock.advance(report.dt);
     times.steps += 1;
     times.cell_steps += state.len() as u64;
@@ -601,7 +668,7 @@ pub fn pack_frame_cells(
     mut failure: ResMut<SimFailure>,
 ) {
     let frame = &mut *frame;
-    pack_cells(&cells, &mut frame.state, None);
+    pack_cells(&cells, &mut frame.state, None, false);
     if let Err(e) = crate::measure::fill_frame(frame, &law, populations.list.len()) {
         failure.0.get_or_insert(e.to_string());
     }
@@ -645,6 +712,7 @@ impl Plugin for SimulationPlugin {
             .init_resource::<NeighbourList>()
             .init_resource::<crate::neighbour_list::NewDivisions>()
             .init_resource::<ContactForces>()
+            .init_resource::<CarriedForces>()
             .init_resource::<SimClock>()
             .init_resource::<SimFailure>()
             .init_resource::<StageTimes>()

@@ -723,6 +723,7 @@ impl Stepper for BackwardEuler {
                     evaluations: dynamics.evaluations,
                     rejected,
                     max_move,
+                    forces_at_end: false,
                 });
             }
             // A fixed step is accepted whenever Newton converged (a move past

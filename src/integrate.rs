@@ -60,6 +60,21 @@ impl<'a> Dynamics<'a> {
         self
     }
 
+    /// Evaluate intermediate states into `scratch`, whose buffers are
+    /// reused (a fresh one allocates them again, every step).
+    pub fn with_scratch(mut self, scratch: ContactForces) -> Self {
+        self.scratch = scratch;
+        self
+    }
+
+    /// The forces of the last [`Self::forces_at`], taken out (an empty
+    /// buffer is left): the run keeps them for the next step's buffer, or,
+    /// when the step reports [`StepReport::forces_at_end`], as the next
+    /// step's starting forces.
+    pub fn take_scratch(&mut self) -> ContactForces {
+        std::mem::take(&mut self.scratch)
+    }
+
     fn list(&mut self) -> &mut NeighbourList {
         match &mut self.shared_list {
             Some(list) => list,
@@ -184,6 +199,11 @@ pub struct StepReport {
     pub rejected: u32,
     /// Largest move of any point of a rod in this step, `|Δr| + |Δθ| l/2`, in `d`.
     pub max_move: f64,
+    /// Whether the step's last force evaluation ([`Dynamics::forces_at`])
+    /// was at its result, exactly as written back: then the next step
+    /// starts from those forces if nothing changed the cells in between
+    /// (see [`Dynamics::take_scratch`]).
+    pub forces_at_end: bool,
 }
 
 /// A time-stepping method. Implementations advance `state` in place.
@@ -279,6 +299,7 @@ impl Stepper for ForwardEuler {
             evaluations: dynamics.evaluations,
             rejected: 0,
             max_move,
+            forces_at_end: false,
         })
     }
 }
@@ -354,6 +375,7 @@ impl Stepper for Heun {
             evaluations: dynamics.evaluations,
             rejected: 0,
             max_move,
+            forces_at_end: false,
         })
     }
 }
@@ -448,6 +470,7 @@ impl Stepper for AdaptiveHeun {
                     evaluations: dynamics.evaluations,
                     rejected,
                     max_move: report.max_move,
+                    forces_at_end: false,
                 });
             }
             rejected += 1;
@@ -730,6 +753,7 @@ impl Stepper for Rkc {
             evaluations: dynamics.evaluations,
             rejected: 0,
             max_move,
+            forces_at_end: false,
         })
     }
 }
@@ -1110,6 +1134,7 @@ impl Stepper for AdaptiveRkc {
                     evaluations: dynamics.evaluations,
                     rejected,
                     max_move,
+                    forces_at_end: true,
                 });
             }
             rejected += 1;

@@ -237,3 +237,73 @@ fn the_live_neighbour_list_holds_every_contact_through_divisions() {
         list.rebuilds
     );
 }
+
+/// A droplet with adaptive RKC, grown fast enough that cells divide every
+/// few steps, with the steps in between left to the error control.
+fn carrying_app() -> bevy_app::App {
+    let mut s = scenario(
+        r#"(
+            populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 6)],
+            stepper: AdaptiveRkc(tolerance: 0.01),
+            physics: (division_time: 300),
+            stop: (cells: 200, time: 10000.0),
+            output: (frame_interval: 10000.0, snapshot_interval: None),
+            plugins: [droplet(counts: {"A": 20, "B": 20})],
+        )"#,
+    );
+    build_app(&mut s, 2).unwrap()
+}
+
+#[test]
+fn a_step_starts_from_the_last_steps_forces_only_when_they_are_a_fresh_evaluations() {
+    use colony::engine::CarriedForces;
+    use colony::mechanics::ContactForces;
+    use colony::neighbour_list::NeighbourList;
+    use colony::neighbours::CellState;
+    let mut app = carrying_app();
+    let world = app.world_mut();
+    let law = world.resource::<colony::engine::Law>().0;
+    let (mut steps, mut reused, mut moved) = (0, 0, 0);
+    while world.resource::<colony::engine::CellCount>().0 < 200 {
+        // Every fifth step, another system moves a cell a little first:
+        // bits the carried forces were not evaluated at.
+        let nudge = steps % 5 == 4;
+        if nudge {
+            let mut q = world.query::<&mut Position>();
+            q.iter_mut(world).nth(7).unwrap().0.x += 1e-9;
+        }
+        let forces = world.resource::<ContactForces>().clone();
+        let state = world.resource::<CellState>().clone();
+        let mut list = world.resource::<NeighbourList>().clone();
+        let reuses = world.resource::<CarriedForces>().reuses;
+        world.run_schedule(SimStep);
+        if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+            panic!("simulation failure: {e}");
+        }
+        steps += 1;
+        let reuse = world.resource::<CarriedForces>().reuses > reuses;
+        if reuse {
+            assert!(!nudge, "step {steps} reused forces after a cell was moved");
+            reused += 1;
+            // The forces it started from are what the list gives afresh
+            // at the cells it started from, bit for bit.
+            let mut fresh = ContactForces::default();
+            list.forces(&state, &law, None, &mut fresh).unwrap();
+            let bits = |v: &[glam::DVec2]| {
+                v.iter()
+                    .map(|f| (f.x.to_bits(), f.y.to_bits()))
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&fresh.force), bits(&forces.force), "step {steps}");
+            let tbits = |v: &[f64]| v.iter().map(|t| t.to_bits()).collect::<Vec<_>>();
+            assert_eq!(tbits(&fresh.torque), tbits(&forces.torque), "step {steps}");
+            assert_eq!(fresh.max_overlap.to_bits(), forces.max_overlap.to_bits());
+        } else if nudge {
+            moved += 1;
+        }
+    }
+    assert!(
+        reused > steps / 3 && moved > steps / 10,
+        "{reused} of {steps} steps reused the last forces, {moved} nudged"
+    );
+}
