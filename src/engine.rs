@@ -475,6 +475,7 @@ pub fn time_to_next_event(
     frames: &FrameClock,
     t: f64,
     divisions: bool,
+    pool: Option<&Team>,
 ) -> f64 {
     let mut next = frames.time_of(frames.next) - t;
     if next <= 0.0 {
@@ -483,17 +484,26 @@ pub fn time_to_next_event(
     if !divisions {
         return next;
     }
-    for i in 0..state.len() {
-        if state.rate[i] > 0.0 {
-            let to_go =
-                (populations.get(state.pop[i]).division_length - state.len[i]) / state.rate[i];
-            if to_go > 0.0 {
-                // Just past it, so the length is at or beyond L when the step ends.
-                next = next.min(to_go * (1.0 + 1e-9) + 1e-12);
+    // The smallest over ranges of cells on `pool`'s threads: a minimum is
+    // the same in any order.
+    let n = state.len();
+    let starts = (0..n).step_by(PASS_CHUNK);
+    map_items(pool_for(pool, n), starts, |lo| {
+        let mut next = f64::INFINITY;
+        for i in lo..(lo + PASS_CHUNK).min(n) {
+            if state.rate[i] > 0.0 {
+                let to_go =
+                    (populations.get(state.pop[i]).division_length - state.len[i]) / state.rate[i];
+                if to_go > 0.0 {
+                    // Just past it, so the length is at or beyond L when the step ends.
+                    next = next.min(to_go * (1.0 + 1e-9) + 1e-12);
+                }
             }
         }
-    }
-    next
+        next
+    })
+    .into_iter()
+    .fold(next, f64::min)
 }
 
 /// Advance the packed state with the run's stepper and write it back to the cells.
@@ -536,6 +546,7 @@ pub fn integrate_cells(
             &frames,
             clock.t,
             stepper.0.lands_on_divisions(),
+            workers.pool.as_ref(),
         )
     } else {
         f64::INFINITY

@@ -239,27 +239,28 @@ pub fn divide_cells(
     if failure.0.is_some() {
         return;
     }
-    // Most steps divide no cell: find that out from the lengths' slices
-    // (a few ns per cell less than the loop below, which wraps every cell's
-    // components for writing).
-    let due = cells
+    // Most steps divide no cell, and the rest a few: find them from the
+    // lengths' slices (in query order, table by table), and wrap only
+    // those cells' components for writing.
+    let mut due = Vec::new();
+    let mut index = 0;
+    for (entity, _, _, len, _, pop, _) in cells
         .contiguous_iter()
         .expect("the growth components are stored in tables")
-        .any(|(_, _, _, len, _, pop, _)| {
-            len.iter()
-                .zip(pop)
-                .any(|(l, p)| l.0 >= populations.get(p.0).division_length)
-        });
-    if !due {
-        return;
-    }
-    for (index, (entity, mut pos, theta, mut len, mut rate, pop, mut id)) in
-        cells.iter_mut().enumerate()
     {
-        let info = populations.get(pop.0);
-        if len.0 < info.division_length {
-            continue;
+        for (k, (l, p)) in len.iter().zip(pop).enumerate() {
+            if l.0 >= populations.get(p.0).division_length {
+                due.push((index + k, entity[k]));
+            }
         }
+        index += entity.len();
+    }
+    for (index, entity) in due {
+        let Ok((entity, mut pos, theta, mut len, mut rate, pop, mut id)) = cells.get_mut(entity)
+        else {
+            unreachable!("a cell found in the query's tables is in the query");
+        };
+        let info = populations.get(pop.0);
         let mean = info.mean_rate.unwrap_or(rate.0);
         let mother = Mother {
             id: id.id,

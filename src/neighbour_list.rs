@@ -353,7 +353,7 @@ impl NeighbourList {
         if !(verdict.same_cells && verdict.over.is_empty()) {
             let mut kept = true;
             if !verdict.same_cells {
-                kept = self.take_divisions(state, width, &pending);
+                kept = self.take_divisions(state, width, &pending, pool);
                 if kept {
                     verdict = self.check(state, width, pool)?;
                     kept = verdict.same_cells;
@@ -469,7 +469,13 @@ impl NeighbourList {
     /// list's followed by the second daughters in order. Returns false,
     /// changing nothing, when `state` is not that or the list has appended
     /// enough rods; the caller then rebuilds.
-    fn take_divisions(&mut self, state: &CellState, width: f64, divisions: &[Division]) -> bool {
+    fn take_divisions(
+        &mut self,
+        state: &CellState,
+        width: f64,
+        divisions: &[Division],
+        pool: Option<&Team>,
+    ) -> bool {
         let old = self.entities.len();
         let n = state.len();
         let added = divisions.len();
@@ -506,18 +512,29 @@ impl NeighbourList {
             }
             slot[m as usize] = t as u32;
         }
-        // Each mother's partners, both ways, in one pass over the pairs.
+        // Each mother's partners, both ways, in one pass over the pairs:
+        // ranges of rods on `pool`'s threads find (mother, partner) in
+        // order, and the ranges are taken in order.
         let mut near: Vec<Vec<u32>> = vec![Vec::new(); added];
-        for k in 0..old {
-            let pairs = &self.partners[self.start[k] as usize..self.start[k + 1] as usize];
-            if slot[k] != u32::MAX {
-                near[slot[k] as usize].extend_from_slice(pairs);
-            }
-            for &m in pairs {
-                if slot[m as usize] != u32::MAX {
-                    near[slot[m as usize] as usize].push(k as u32);
+        let (start, partners, slot) = (&self.start, &self.partners, &slot);
+        let starts = (0..old).step_by(PASS_CHUNK);
+        let found = map_items(pool_for(pool, old), starts, |lo| {
+            let mut found: Vec<(u32, u32)> = Vec::new();
+            for k in lo..(lo + PASS_CHUNK).min(old) {
+                let pairs = &partners[start[k] as usize..start[k + 1] as usize];
+                if slot[k] != u32::MAX {
+                    found.extend(pairs.iter().map(|&m| (slot[k], m)));
+                }
+                for &m in pairs {
+                    if slot[m as usize] != u32::MAX {
+                        found.push((slot[m as usize], k as u32));
+                    }
                 }
             }
+            found
+        });
+        for (t, m) in found.into_iter().flatten() {
+            near[t as usize].push(m);
         }
         // New pairs (lower sorted index, higher): each second daughter with
         // her mother's partners and her sister; two second daughters whose
