@@ -920,7 +920,10 @@ pub enum ErrorNorm {
 /// above `max_move` (the guard's limit) or a non-finite value is rejected and
 /// retried smaller (`0.8 (tol/err)^⅓`, at least ×0.1); after an accepted
 /// step the next is sized by the SSV98 predictive controller
-/// (`h · 0.8 (h/h_old) (err_old/err)^⅓ / err^⅓`, at most ×10). Steps end on
+/// (`h · 0.8 (h/h_old) (err_old/err)^⅓ / err^⅓`, at most ×10), and no
+/// longer than would move a rod point `0.8 max_move` if moves grow with the
+/// step (in a colony it is mostly that guard, not the error, that bounds
+/// the steps which do not end on a division). Steps end on
 /// output frames and just past the next division (`max_dt`), and a step
 /// shortened to land there does not shrink the next one. Rejected trials
 /// are undone completely (lengths are recomputed from the step's start),
@@ -977,6 +980,10 @@ pub struct AdaptiveRkc {
 const RHO_REFRESH: u32 = 25;
 /// Safety factor on the power-iteration estimate (the RKC code's 1.2).
 const RHO_SAFETY: f64 = 1.2;
+/// The largest move of the next step, as a fraction of the guard's limit,
+/// that [`AdaptiveRkc`] sizes it for (moves taken as proportional to the
+/// step).
+const MOVE_SAFETY: f64 = 0.8;
 
 impl AdaptiveRkc {
     /// The method with `tolerance` (d per step), first step `dt`, smallest
@@ -1124,6 +1131,13 @@ impl Stepper for AdaptiveRkc {
                 // shrink the next one.
                 if h == self.dt || factor < 1.0 {
                     self.dt = (h * factor).max(self.dt_min);
+                }
+                // Moves grow with the step: the next one is sized to stay
+                // below the guard's limit rather than tried and rejected.
+                if max_move > 0.0 {
+                    self.dt = self
+                        .dt
+                        .min((h * MOVE_SAFETY * self.max_move / max_move).max(self.dt_min));
                 }
                 self.previous = Some((h, err));
                 self.last_stages = s;
@@ -1534,6 +1548,19 @@ mod tests {
         let (_, by_rms) = relax_adaptive(&mut rms_stepper, 0.02);
         let (_, by_max) = relax_adaptive(&mut max_stepper, 0.02);
         assert!(by_max.steps > by_rms.steps, "{by_max:?} {by_rms:?}");
+    }
+
+    #[test]
+    fn adaptive_rkc_sizes_its_steps_to_the_guard_instead_of_trying_and_rejecting() {
+        // A loose tolerance and a tight guard: the guard sets the steps.
+        let mut stepper = AdaptiveRkc::new(1.0, 1e-3, 1e-12, 1e-3);
+        let (_, totals) = relax_adaptive(&mut stepper, 2.0);
+        // 799 steps, 1 rejected, 2,497 evaluations; sized by the error
+        // alone, every one of 1,261 steps was first tried too long and
+        // rejected (19,893 evaluations).
+        assert!(totals.steps > 200, "{totals:?}");
+        assert!(totals.rejected <= 2, "{totals:?}");
+        assert!(totals.max_move <= 1e-3, "{totals:?}");
     }
 
     #[test]
