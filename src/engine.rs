@@ -325,8 +325,8 @@ fn first_non_finite(state: &CellState, pool: Option<&Team>) -> Option<usize> {
 /// error estimate, [`crate::integrate::StepReport::forces_at_end`]), those
 /// forces become the [`ContactForces`] resource; if nothing changed the
 /// cells before the next step (no division, no other system writing their
-/// positions, angles or lengths: the packing compares every bit), that step
-/// starts from them instead of evaluating them again. They are the same
+/// positions, angles or lengths: the packing compares every bit) nor the
+/// contact law, that step starts from them instead of evaluating them again. They are the same
 /// bits: the list that evaluated them is the one the step would use.
 #[derive(Resource, Default)]
 pub struct CarriedForces {
@@ -335,6 +335,9 @@ pub struct CarriedForces {
     carried: bool,
     /// This step starts from them.
     reused: bool,
+    /// The contact law they were evaluated with (a system that changed
+    /// the [`Law`] resource since makes the next step evaluate afresh).
+    law: Option<ContactLaw>,
     /// Steps that started from carried forces, so far.
     pub reuses: u64,
     /// The buffer the stepper evaluates intermediate states into, kept
@@ -426,7 +429,7 @@ pub fn rebuild_neighbour_grid(
         ResMut<NeighbourList>,
         ResMut<crate::neighbour_list::NewDivisions>,
     ),
-    (physics, workers): (Res<Physics>, Res<Workers>),
+    (physics, workers, law): (Res<Physics>, Res<Workers>, Res<Law>),
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
     (mut count, mut carry): (ResMut<CellCount>, ResMut<CarriedForces>),
@@ -437,7 +440,7 @@ pub fn rebuild_neighbour_grid(
     count.0 = state.len();
     // The list evaluated the carried forces at these very cells, so it is
     // valid for them as it stands.
-    carry.reused = unchanged && divisions.0.is_empty();
+    carry.reused = unchanged && divisions.0.is_empty() && carry.law == Some(law.0);
     if carry.reused {
         carry.reuses += 1;
     } else {
@@ -603,6 +606,7 @@ pub fn integrate_cells(
     if report.forces_at_end {
         std::mem::swap(&mut *forces, &mut carry.spare);
         carry.carried = true;
+        carry.law = Some(law.0);
     }
     clock.advance(report.dt);
     times.steps += 1;

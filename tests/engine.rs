@@ -262,7 +262,6 @@ fn a_step_starts_from_the_last_steps_forces_only_when_they_are_a_fresh_evaluatio
     use colony::neighbours::CellState;
     let mut app = carrying_app();
     let world = app.world_mut();
-    let law = world.resource::<colony::engine::Law>().0;
     let (mut steps, mut reused, mut moved) = (0, 0, 0);
     while world.resource::<colony::engine::CellCount>().0 < 200 {
         // Every fifth step, another system moves a cell a little first:
@@ -272,6 +271,12 @@ fn a_step_starts_from_the_last_steps_forces_only_when_they_are_a_fresh_evaluatio
             let mut q = world.query::<&mut Position>();
             q.iter_mut(world).nth(7).unwrap().0.x += 1e-9;
         }
+        // Every seventh, another system stiffens the contact law a little.
+        let relaw = steps % 7 == 3;
+        if relaw {
+            world.resource_mut::<colony::engine::Law>().0.prefactor *= 1.0 + 1e-9;
+        }
+        let law = world.resource::<colony::engine::Law>().0;
         let forces = world.resource::<ContactForces>().clone();
         let state = world.resource::<CellState>().clone();
         let mut list = world.resource::<NeighbourList>().clone();
@@ -284,6 +289,7 @@ fn a_step_starts_from_the_last_steps_forces_only_when_they_are_a_fresh_evaluatio
         let reuse = world.resource::<CarriedForces>().reuses > reuses;
         if reuse {
             assert!(!nudge, "step {steps} reused forces after a cell was moved");
+            assert!(!relaw, "step {steps} reused forces after the law changed");
             reused += 1;
             // The forces it started from are what the list gives afresh
             // at the cells it started from, bit for bit.
