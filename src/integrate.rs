@@ -704,12 +704,7 @@ impl Rkc {
     /// and 5.23 at `s = 3`, [`rkc_stability_interval`]) must cover `dt ρ`,
     /// with 10 % to spare; at least 2.
     pub fn stages_for(dt: f64, rho: f64) -> usize {
-        Self::stages_covering(1.1 * dt * rho)
-    }
-
-    /// The fewest stages, at least 2, whose stable interval `β(s)` covers
-    /// `target` (`dt ρ` and whatever margin the caller wants).
-    pub fn stages_covering(target: f64) -> usize {
+        let target = 1.1 * dt * rho;
         let mut s = ((target / 0.653).sqrt().ceil() as usize).clamp(2, 10_000);
         while s < 10_000 && rkc_stability_interval(s) < target {
             s += 1;
@@ -915,10 +910,8 @@ pub enum ErrorNorm {
 /// Second-order RKC with the embedded error estimate and step-size control
 /// of Sommeijer, Shampine & Verwer (1998).
 ///
-/// Each trial step of size `h` takes the fewest stages `s` whose stable
-/// interval covers `h ρ` (`β(s) ≈ 0.653 s²`, [`Rkc::stages_covering`]) for
-/// the spectral radius `ρ`, a bound or an estimate with the RKC code's
-/// safety factor (below), and, as in the RKC code, no further margin; then
+/// Each trial step of size `h` takes `s` stages, with `s` from the
+/// spectral radius `ρ` (`0.653 s² ≥ 1.1 h ρ`, [`Rkc::stages_for`]), then
 /// evaluates the forces at the result and estimates the local error as
 /// `est = 0.8 (y_n − y_{n+1}) + 0.4 h (F_n + F_{n+1})`, measured like
 /// [`AdaptiveHeun`]'s at rod points, `|est_r| + |est_θ| l/2` in `d` per cell
@@ -1084,7 +1077,7 @@ impl Stepper for AdaptiveRkc {
                     self.dt_min, self.tolerance
                 )));
             }
-            let s = Rkc::stages_covering(h * self.rho);
+            let s = Rkc::stages_for(h, self.rho);
             let trial = self
                 .stages
                 .advance(state, dynamics, h, s)
@@ -1568,41 +1561,6 @@ mod tests {
         assert!(totals.steps > 200, "{totals:?}");
         assert!(totals.rejected <= 2, "{totals:?}");
         assert!(totals.max_move <= 1e-3, "{totals:?}");
-    }
-
-    #[test]
-    fn adaptive_rkc_takes_the_fewest_stages_whose_stable_interval_covers_h_rho() {
-        // As in the RKC code: ρ carries its safety factor, the stage count
-        // no further margin (fixed RKC's Rkc::stages_for adds 10 %).
-        let physics = Physics::default();
-        let law = ContactLaw::new(physics.width, physics.stiffness);
-        let mut state = relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0);
-        let mut grid = crate::neighbours::NeighbourGrid::default();
-        let mut forces = ContactForces::default();
-        let mut stepper = AdaptiveRkc::new(1e-3, 1e-3, 1e-12, 0.1);
-        let mut beyond_two = 0;
-        for _ in 0..40 {
-            grid.rebuild(&state, 1.0).unwrap();
-            forces.compute(&grid, &law, None);
-            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
-            let r = stepper.step(&mut state, &mut dynamics, 1.0).unwrap();
-            let (s, target) = (stepper.last_stages, r.dt * stepper.rho);
-            assert!(
-                rkc_stability_interval(s) >= target,
-                "s = {s}, h ρ = {target}"
-            );
-            if s > 2 {
-                beyond_two += 1;
-                assert!(
-                    rkc_stability_interval(s - 1) < target,
-                    "s = {s}, h ρ = {target}"
-                );
-            }
-        }
-        assert!(
-            beyond_two > 10,
-            "{beyond_two} steps took more than 2 stages"
-        );
     }
 
     #[test]
