@@ -311,9 +311,10 @@ fn first_non_finite(state: &CellState, pool: Option<&Team>) -> Option<usize> {
     let starts = (0..n).step_by(PASS_CHUNK);
     map_items(pool_for(pool, n), starts, |lo| {
         let hi = (lo + PASS_CHUNK).min(n);
-        (lo..hi).find(|&i| {
-            !(state.pos[i].is_finite() && state.theta[i].is_finite() && state.len[i].is_finite())
-        })
+        if !state.any_non_finite(lo..hi) {
+            return None;
+        }
+        (lo..hi).find(|&i| !state.is_finite_at(i))
     })
     .into_iter()
     .flatten()

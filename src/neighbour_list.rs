@@ -181,24 +181,21 @@ impl NeighbourList {
             // chunk where it does not runs the loop below, which finds the
             // cells.
             if !(same && self.any_over_or_non_finite(state, width, lo..hi)
-                || !same && any_non_finite(state, lo..hi))
+                || !same && state.any_non_finite(lo..hi))
             {
                 return Ok((same, Vec::new()));
             }
             let mut over = Vec::new();
             for i in lo..hi {
-                let (p, th, l) = (state.pos[i], state.theta[i], state.len[i]);
-                if !(p.is_finite() && th.is_finite() && l.is_finite()) {
+                if !state.is_finite_at(i) {
                     return Err(GridError::NonFinite { index: i });
                 }
                 if same && over.len() <= MAX_RELISTED {
-                    // Half-lengths of the axis now and at the reference: the
-                    // list's pairs are of axes, so only axis points count.
-                    let h = 0.5 * (l - width).max(0.0);
-                    let h0 = 0.5 * (r.len[i] - width).max(0.0);
-                    let moved = (p - r.pos[i]).length()
-                        + (th - r.theta[i]).abs() * h.max(h0)
-                        + (h - h0).abs();
+                    let moved = axis_move(
+                        (state.pos[i], state.theta[i], state.len[i]),
+                        (r.pos[i], r.theta[i], r.len[i]),
+                        width,
+                    );
                     if moved + r.slack[i] > limit {
                         over.push(i as u32);
                     }
@@ -244,11 +241,8 @@ impl NeighbourList {
         );
         let mut flagged = false;
         for i in 0..pos.len() {
-            let (p, th, l) = (pos[i], theta[i], len[i]);
-            let h = 0.5 * (l - width).max(0.0);
-            let h0 = 0.5 * (len0[i] - width).max(0.0);
-            let moved =
-                (p - pos0[i]).length() + (th - theta0[i]).abs() * h.max(h0) + (h - h0).abs();
+            let l = len[i];
+            let moved = axis_move((pos[i], theta[i], l), (pos0[i], theta0[i], len0[i]), width);
             // A non-finite value makes `moved` NaN or infinite, except a
             // NaN length, which `max` drops.
             flagged |= (moved + slack[i] > limit) | moved.is_nan() | !l.is_finite();
@@ -655,23 +649,16 @@ impl NeighbourList {
     }
 }
 
-/// Whether some cell of `range` has a non-finite position, angle or length
-/// (without branches, in vector lanes).
+/// How far, at most, a point of the axis of a rod at `now` (centre, angle,
+/// length) lies from the axis at `reference`: `|Δr| + |Δθ| max(h, h₀) +
+/// |h − h₀|`, with the axis' half-lengths `h = max(l − d, 0)/2` (the list's
+/// pairs are of axes, so only axis points count; see the module's notes).
 #[inline(always)]
-fn any_non_finite(state: &CellState, range: std::ops::Range<usize>) -> bool {
-    let (pos, theta, len) = (
-        &state.pos[range.clone()],
-        &state.theta[range.clone()],
-        &state.len[range],
-    );
-    let mut bad = false;
-    for i in 0..pos.len() {
-        bad |= !(pos[i].x.is_finite()
-            & pos[i].y.is_finite()
-            & theta[i].is_finite()
-            & len[i].is_finite());
-    }
-    bad
+fn axis_move(now: (glam::DVec2, f64, f64), reference: (glam::DVec2, f64, f64), width: f64) -> f64 {
+    let ((p, th, l), (p0, th0, l0)) = (now, reference);
+    let h = 0.5 * (l - width).max(0.0);
+    let h0 = 0.5 * (l0 - width).max(0.0);
+    (p - p0).length() + (th - th0).abs() * h.max(h0) + (h - h0).abs()
 }
 
 /// Distance from `p` to `rod`'s axis segment.

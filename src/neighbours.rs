@@ -38,6 +38,31 @@ impl CellState {
         self.pos.is_empty()
     }
 
+    /// Whether cell `i`'s position, angle and length are all finite.
+    #[inline(always)]
+    pub fn is_finite_at(&self, i: usize) -> bool {
+        self.pos[i].is_finite() & self.theta[i].is_finite() & self.len[i].is_finite()
+    }
+
+    /// Whether some cell of `range` has a non-finite position, angle or
+    /// length: [`Self::is_finite_at`] without branches, in vector lanes.
+    #[inline(always)]
+    pub fn any_non_finite(&self, range: std::ops::Range<usize>) -> bool {
+        let (pos, theta, len) = (
+            &self.pos[range.clone()],
+            &self.theta[range.clone()],
+            &self.len[range],
+        );
+        let mut bad = false;
+        for i in 0..pos.len() {
+            bad |= !(pos[i].x.is_finite()
+                & pos[i].y.is_finite()
+                & theta[i].is_finite()
+                & len[i].is_finite());
+        }
+        bad
+    }
+
     /// Empty every array, keeping their capacity.
     pub fn clear(&mut self) {
         self.entity.clear();
