@@ -329,6 +329,48 @@ pub fn vector_width() -> usize {
     })
 }
 
+/// `f()`, compiled for the widest vector unit of [`vector_width`]: a pass
+/// over the packed arrays written as a plain loop over slices of equal
+/// length vectorizes with 8 lanes of `f64` (AVX-512F), 4 (AVX2) or 2. `f`
+/// must be `#[inline(always)]` for that (a closure that is not inlined is
+/// compiled for the baseline). No operation is fused or reordered, so the
+/// results are the same bits at any width.
+#[inline(always)]
+pub fn on_widest<R>(f: impl FnOnce() -> R) -> R {
+    on_width(vector_width(), f)
+}
+
+/// [`on_widest`] for `width` lanes (2, 4 or 8, at most [`vector_width`]),
+/// for tests that compare the widths.
+#[inline(always)]
+pub fn on_width<R>(width: usize, f: impl FnOnce() -> R) -> R {
+    assert!(width <= vector_width(), "{width} lanes are not available");
+    #[cfg(target_arch = "x86_64")]
+    {
+        if width == 8 {
+            // SAFETY: the CPU supports AVX-512F (`vector_width` checked it).
+            return unsafe { on_avx512(f) };
+        }
+        if width == 4 {
+            // SAFETY: the CPU supports AVX2 (`vector_width` checked it).
+            return unsafe { on_avx2(f) };
+        }
+    }
+    f()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn on_avx512<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn on_avx2<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn evaluate_avx512(batch: &mut PairBatch, job: Job) {

@@ -6,6 +6,7 @@
 //! it receives the contact forces at the start of the step and may evaluate
 //! more through [`Dynamics::forces_at`] (multi-stage methods).
 
+use crate::contact_batch::on_widest;
 use crate::mechanics::{ContactForces, ContactLaw};
 use crate::neighbour_list::NeighbourList;
 use crate::neighbours::CellState;
@@ -165,10 +166,22 @@ pub fn slopes_on(
     out.resize(n, (DVec2::ZERO, 0.0));
     let items = out.chunks_mut(PASS_CHUNK).enumerate();
     map_items(crate::mechanics::pool_for(pool, n), items, |(c, part)| {
-        for (k, slot) in part.iter_mut().enumerate() {
-            let i = c * PASS_CHUNK + k;
-            *slot = motion(forces.force[i], forces.torque[i], state.len[i], friction);
-        }
+        let cells = c * PASS_CHUNK..c * PASS_CHUNK + part.len();
+        let (force, torque, len) = (
+            &forces.force[cells.clone()],
+            &forces.torque[cells.clone()],
+            &state.len[cells],
+        );
+        on_widest(
+            #[inline(always)]
+            || {
+                let m = part.len();
+                let (force, torque, len) = (&force[..m], &torque[..m], &len[..m]);
+                for k in 0..m {
+                    part[k] = motion(force[k], torque[k], len[k], friction);
+                }
+            },
+        );
     });
 }
 
@@ -267,18 +280,68 @@ pub fn euler_update(
     );
     let pool = crate::mechanics::pool_for(dynamics.pool, n);
     map_items(pool, items, |((pos, theta, len, rate), (f, t))| {
-        let mut max_move: f64 = 0.0;
-        for i in 0..pos.len() {
-            let (v, w) = motion(f[i], t[i], len[i], friction);
-            max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * len[i]));
-            pos[i] += dt * v;
-            theta[i] += dt * w;
-            len[i] += dt * rate[i];
-        }
-        max_move
+        on_widest(
+            #[inline(always)]
+            || euler_cells(pos, theta, len, rate, f, t, dt, friction),
+        )
     })
     .into_iter()
     .fold(0.0, f64::max)
+}
+
+/// [`euler_update`] on one range of cells (all slices of one length, cut
+/// so the loop has no bounds checks and vectorizes); the largest move.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn euler_cells(
+    pos: &mut [DVec2],
+    theta: &mut [f64],
+    len: &mut [f64],
+    rate: &[f64],
+    f: &[DVec2],
+    t: &[f64],
+    dt: f64,
+    friction: f64,
+) -> f64 {
+    let n = pos.len();
+    let (theta, len, rate, f, t) = (&mut theta[..n], &mut len[..n], &rate[..n], &f[..n], &t[..n]);
+    largest_of(n, |i| {
+        let (v, w) = motion(f[i], t[i], len[i], friction);
+        let moved = dt * (v.length() + 0.5 * w.abs() * len[i]);
+        pos[i] += dt * v;
+        theta[i] += dt * w;
+        len[i] += dt * rate[i];
+        moved
+    })
+}
+
+/// The largest of `cell(i)` over `0..n` (0 for none; NaNs are dropped, as
+/// `f64::max` does), calling `cell` in order. The values go to a buffer a
+/// block at a time and their largest is taken in eight lanes, so a loop
+/// that also writes each cell's values still vectorizes (a running maximum
+/// keeps it from that). A maximum is the same in any order.
+#[inline(always)]
+pub fn largest_of(n: usize, mut cell: impl FnMut(usize) -> f64) -> f64 {
+    const BLOCK: usize = 256;
+    let mut values = [0.0f64; BLOCK];
+    let mut most = [0.0f64; 8];
+    for start in (0..n).step_by(BLOCK) {
+        let m = BLOCK.min(n - start);
+        for (j, value) in values[..m].iter_mut().enumerate() {
+            *value = cell(start + j);
+        }
+        let mut blocks = values[..m].chunks_exact(8);
+        for block in &mut blocks {
+            for (most, &x) in most.iter_mut().zip(block) {
+                *most = most.max(x);
+            }
+        }
+        most[0] = blocks
+            .remainder()
+            .iter()
+            .fold(most[0], |m: f64, &x| m.max(x));
+    }
+    most.into_iter().fold(0.0, f64::max)
 }
 
 impl Stepper for ForwardEuler {
@@ -557,6 +620,98 @@ fn copy_cells(to: &mut crate::neighbours::CellSlicesMut<'_>, from: &CellState, l
     to.pop.copy_from_slice(&from.pop[lo..hi]);
 }
 
+/// One RKC stage's combination (see [`RkcStages::advance`]).
+struct Stage {
+    c0: f64,
+    mu: f64,
+    nu: f64,
+    mu_t: f64,
+    gamma_t: f64,
+    h: f64,
+    friction: f64,
+}
+
+impl Stage {
+    /// The stage for `cells`, written over the stage before last (`two`),
+    /// from the step's start `y0` (slopes `f0`) and the last stage `one`
+    /// (forces `forces`), in vector lanes ([`on_widest`]): the same
+    /// operations in the same order per cell, so the same bits on any
+    /// machine.
+    #[inline]
+    fn apply(
+        &self,
+        two: (&mut [DVec2], &mut [f64], &mut [f64]),
+        y0: &CellState,
+        one: &CellState,
+        forces: &ContactForces,
+        f0: &[(DVec2, f64)],
+        cells: std::ops::Range<usize>,
+    ) {
+        on_widest(
+            #[inline(always)]
+            || self.apply_lanes(two, y0, one, forces, f0, cells),
+        );
+    }
+
+    /// Every slice is cut to the range first, so the loop has no bounds
+    /// checks and vectorizes.
+    #[inline(always)]
+    fn apply_lanes(
+        &self,
+        (pos2, theta2, len2): (&mut [DVec2], &mut [f64], &mut [f64]),
+        y0: &CellState,
+        one: &CellState,
+        forces: &ContactForces,
+        f0: &[(DVec2, f64)],
+        cells: std::ops::Range<usize>,
+    ) {
+        let Self {
+            c0,
+            mu,
+            nu,
+            mu_t,
+            gamma_t,
+            h,
+            friction,
+        } = *self;
+        let n = pos2.len();
+        let (theta2, len2) = (&mut theta2[..n], &mut len2[..n]);
+        let (y0_pos, y0_theta, y0_len, y0_rate) = (
+            &y0.pos[cells.clone()],
+            &y0.theta[cells.clone()],
+            &y0.len[cells.clone()],
+            &y0.rate[cells.clone()],
+        );
+        let (one_pos, one_theta, one_len) = (
+            &one.pos[cells.clone()],
+            &one.theta[cells.clone()],
+            &one.len[cells.clone()],
+        );
+        let (force, torque, f0) = (
+            &forces.force[cells.clone()],
+            &forces.torque[cells.clone()],
+            &f0[cells],
+        );
+        let (y0_pos, y0_theta, y0_len, y0_rate) =
+            (&y0_pos[..n], &y0_theta[..n], &y0_len[..n], &y0_rate[..n]);
+        let (one_pos, one_theta, one_len) = (&one_pos[..n], &one_theta[..n], &one_len[..n]);
+        let (force, torque, f0) = (&force[..n], &torque[..n], &f0[..n]);
+        for k in 0..n {
+            let (fv, fw) = motion(force[k], torque[k], one_len[k], friction);
+            let (gv, gw) = f0[k];
+            pos2[k] =
+                c0 * y0_pos[k] + mu * one_pos[k] + nu * pos2[k] + mu_t * h * fv + gamma_t * h * gv;
+            theta2[k] = c0 * y0_theta[k]
+                + mu * one_theta[k]
+                + nu * theta2[k]
+                + mu_t * h * fw
+                + gamma_t * h * gw;
+            len2[k] =
+                c0 * y0_len[k] + mu * one_len[k] + nu * len2[k] + (mu_t + gamma_t) * h * y0_rate[k];
+        }
+    }
+}
+
 impl RkcStages {
     /// Take `state`, with contact forces `forces`, as the step's start
     /// (copied on `pool`'s threads when given).
@@ -615,17 +770,42 @@ impl RkcStages {
                 .zip(prev2.slices_mut().chunks(PASS_CHUNK))
                 .enumerate();
             let (y0, f0) = (&*y0, &*f0);
-            map_items(pool, items, |(c, (mut one, mut two))| {
+            map_items(pool, items, |(c, (one, mut two))| {
                 let lo = c * PASS_CHUNK;
                 copy_cells(&mut two, y0, lo);
-                copy_cells(&mut one, y0, lo);
-                for k in 0..one.len() {
-                    let i = lo + k;
-                    let (v, w) = f0[i];
-                    one.pos[k] = y0.pos[i] + mu1 * h * v;
-                    one.theta[k] = y0.theta[i] + mu1 * h * w;
-                    one.len[k] = y0.len[i] + mu1 * h * y0.rate[i];
-                }
+                let m = one.len();
+                let cells = lo..lo + m;
+                // Positions, angles and lengths are written below.
+                one.entity.copy_from_slice(&y0.entity[cells.clone()]);
+                one.rate.copy_from_slice(&y0.rate[cells.clone()]);
+                one.pop.copy_from_slice(&y0.pop[cells.clone()]);
+                let (y0_pos, y0_theta, y0_len, y0_rate, f0) = (
+                    &y0.pos[cells.clone()],
+                    &y0.theta[cells.clone()],
+                    &y0.len[cells.clone()],
+                    &y0.rate[cells.clone()],
+                    &f0[cells],
+                );
+                on_widest(
+                    #[inline(always)]
+                    || {
+                        let (pos, theta, len) =
+                            (&mut one.pos[..m], &mut one.theta[..m], &mut one.len[..m]);
+                        let (y0_pos, y0_theta, y0_len, y0_rate, f0) = (
+                            &y0_pos[..m],
+                            &y0_theta[..m],
+                            &y0_len[..m],
+                            &y0_rate[..m],
+                            &f0[..m],
+                        );
+                        for k in 0..m {
+                            let (v, w) = f0[k];
+                            pos[k] = y0_pos[k] + mu1 * h * v;
+                            theta[k] = y0_theta[k] + mu1 * h * w;
+                            len[k] = y0_len[k] + mu1 * h * y0_rate[k];
+                        }
+                    },
+                );
             });
         }
         for j in 2..=s {
@@ -642,44 +822,51 @@ impl RkcStages {
             // longer needs: then the two swap.
             let items = prev2.chunks_mut(PASS_CHUNK).enumerate();
             let (y0, f0, one) = (&*y0, &*f0, &*prev);
+            let stage = Stage {
+                c0,
+                mu,
+                nu,
+                mu_t,
+                gamma_t,
+                h,
+                friction,
+            };
             map_items(pool, items, |(c, (pos2, theta2, len2, _))| {
-                for k in 0..pos2.len() {
-                    let i = c * PASS_CHUNK + k;
-                    let (fv, fw) = motion(forces.force[i], forces.torque[i], one.len[i], friction);
-                    let (gv, gw) = f0[i];
-                    pos2[k] = c0 * y0.pos[i]
-                        + mu * one.pos[i]
-                        + nu * pos2[k]
-                        + mu_t * h * fv
-                        + gamma_t * h * gv;
-                    theta2[k] = c0 * y0.theta[i]
-                        + mu * one.theta[i]
-                        + nu * theta2[k]
-                        + mu_t * h * fw
-                        + gamma_t * h * gw;
-                    len2[k] = c0 * y0.len[i]
-                        + mu * one.len[i]
-                        + nu * len2[k]
-                        + (mu_t + gamma_t) * h * y0.rate[i];
-                }
+                let cells = c * PASS_CHUNK..c * PASS_CHUNK + pos2.len();
+                stage.apply((pos2, theta2, len2), y0, one, forces, f0, cells);
             });
             std::mem::swap(prev, prev2);
         }
         let (y0, prev) = (&*y0, &*prev);
         let items = state.chunks_mut(PASS_CHUNK).enumerate();
         let moves = map_items(pool, items, |(c, (pos, theta, len, _))| {
-            let mut max_move: f64 = 0.0;
-            for k in 0..pos.len() {
-                let i = c * PASS_CHUNK + k;
-                let dr = (prev.pos[i] - y0.pos[i]).length();
-                let dth = (prev.theta[i] - y0.theta[i]).abs();
-                max_move = max_move.max(dr + 0.5 * dth * y0.len[i]);
-                pos[k] = prev.pos[i];
-                theta[k] = prev.theta[i];
-                // Growth is linear: exact, whatever the stages did with rounding.
-                len[k] = y0.len[i] + h * y0.rate[i];
-            }
-            max_move
+            let m = pos.len();
+            let cells = c * PASS_CHUNK..c * PASS_CHUNK + m;
+            let (y0_pos, y0_theta, y0_len, y0_rate) = (
+                &y0.pos[cells.clone()],
+                &y0.theta[cells.clone()],
+                &y0.len[cells.clone()],
+                &y0.rate[cells.clone()],
+            );
+            let (last_pos, last_theta) = (&prev.pos[cells.clone()], &prev.theta[cells]);
+            on_widest(
+                #[inline(always)]
+                || {
+                    let (theta, len) = (&mut theta[..m], &mut len[..m]);
+                    let (y0_pos, y0_theta, y0_len, y0_rate) =
+                        (&y0_pos[..m], &y0_theta[..m], &y0_len[..m], &y0_rate[..m]);
+                    let (last_pos, last_theta) = (&last_pos[..m], &last_theta[..m]);
+                    largest_of(m, |k| {
+                        let dr = (last_pos[k] - y0_pos[k]).length();
+                        let dth = (last_theta[k] - y0_theta[k]).abs();
+                        pos[k] = last_pos[k];
+                        theta[k] = last_theta[k];
+                        // Growth is linear: exact, whatever the stages did with rounding.
+                        len[k] = y0_len[k] + h * y0_rate[k];
+                        dr + 0.5 * dth * y0_len[k]
+                    })
+                },
+            )
         });
         Ok(moves.into_iter().fold(0.0, f64::max))
     }
@@ -1189,6 +1376,98 @@ mod tests {
     use crate::mechanics::ContactLaw;
     use bevy_ecs::entity::Entity;
     use rand::{RngExt, SeedableRng};
+
+    /// The per-cell passes compiled for each vector width the machine has
+    /// give the same bits as with two lanes: Euler's update and its largest
+    /// move, and an RKC stage's combination.
+    #[test]
+    fn the_cell_passes_give_the_same_bits_at_every_vector_width() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        // Not a multiple of any lane count or block.
+        let n = 2 * 256 + 37;
+        let mut cells = |scale: f64| {
+            let mut s = CellState::default();
+            for _ in 0..n {
+                let p = DVec2::new(rng.random_range(-9.0..9.0), rng.random_range(-9.0..9.0));
+                s.push(
+                    Entity::PLACEHOLDER,
+                    scale * p,
+                    rng.random_range(-3.2..3.2),
+                    rng.random_range(1.0..5.0),
+                    rng.random_range(0.0..1e-2),
+                    0,
+                );
+            }
+            s
+        };
+        let (y0, one, two) = (cells(1.0), cells(1.01), cells(0.99));
+        let mut forces = ContactForces::default();
+        forces.force = (0..n)
+            .map(|_| DVec2::new(rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0)))
+            .collect();
+        forces.torque = (0..n).map(|_| rng.random_range(-30.0..30.0)).collect();
+        let f0: Vec<(DVec2, f64)> = (0..n)
+            .map(|_| {
+                (
+                    DVec2::new(rng.random_range(-1.0..1.0), 0.5),
+                    rng.random_range(-1.0..1.0),
+                )
+            })
+            .collect();
+        let stage = Stage {
+            c0: 0.1,
+            mu: 1.3,
+            nu: -0.4,
+            mu_t: 0.7,
+            gamma_t: -0.2,
+            h: 0.03,
+            friction: 1.0,
+        };
+        let run = |width: usize| {
+            let mut euler = y0.clone();
+            let moved = crate::contact_batch::on_width(width, || {
+                let (pos, theta, len, rate) = euler.chunks_mut(n).next().unwrap();
+                euler_cells(
+                    pos,
+                    theta,
+                    len,
+                    rate,
+                    &forces.force,
+                    &forces.torque,
+                    0.01,
+                    1.0,
+                )
+            });
+            let mut next = two.clone();
+            let (pos, theta, len, _) = next.chunks_mut(n).next().unwrap();
+            crate::contact_batch::on_width(width, || {
+                stage.apply_lanes((pos, theta, len), &y0, &one, &forces, &f0, 0..n)
+            });
+            let bits = |s: &CellState| -> Vec<u64> {
+                (s.pos.iter().flat_map(|p| [p.x, p.y]))
+                    .chain(s.theta.iter().copied())
+                    .chain(s.len.iter().copied())
+                    .map(f64::to_bits)
+                    .collect()
+            };
+            (moved.to_bits(), bits(&euler), bits(&next))
+        };
+        let two_lanes = run(2);
+        assert!(f64::from_bits(two_lanes.0) > 0.0);
+        for width in [4, 8] {
+            if width <= crate::contact_batch::vector_width() {
+                assert!(run(width) == two_lanes, "{width} lanes differ from 2");
+            }
+        }
+        // The largest move is the largest of the cells' own, NaNs dropped.
+        let values: Vec<f64> = (0..n).map(|i| ((i * 7919) % 1000) as f64).collect();
+        assert_eq!(largest_of(n, |i| values[i]), 999.0);
+        assert_eq!(largest_of(0, |_| 1.0), 0.0);
+        assert_eq!(
+            largest_of(9, |i| if i == 3 { f64::NAN } else { i as f64 }),
+            8.0
+        );
+    }
 
     /// A compressed stack of rods (no growth) relaxing for `t_end` with `stepper`.
     fn relax(stepper: &mut dyn Stepper, dt: f64, t_end: f64) -> CellState {

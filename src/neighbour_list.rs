@@ -239,15 +239,27 @@ impl NeighbourList {
             &r.len[range.clone()],
             &r.slack[range],
         );
-        let mut flagged = false;
-        for i in 0..pos.len() {
-            let l = len[i];
-            let moved = axis_move((pos[i], theta[i], l), (pos0[i], theta0[i], len0[i]), width);
-            // A non-finite value makes `moved` NaN or infinite, except a
-            // NaN length, which `max` drops.
-            flagged |= (moved + slack[i] > limit) | moved.is_nan() | !l.is_finite();
-        }
-        flagged
+        // Every slice cut to one length: no bounds checks, and the loop
+        // runs in the widest vector lanes.
+        crate::contact_batch::on_widest(
+            #[inline(always)]
+            || {
+                let n = pos.len();
+                let (theta, len) = (&theta[..n], &len[..n]);
+                let (pos0, theta0, len0, slack) =
+                    (&pos0[..n], &theta0[..n], &len0[..n], &slack[..n]);
+                let mut flagged = false;
+                for i in 0..n {
+                    let l = len[i];
+                    let moved =
+                        axis_move((pos[i], theta[i], l), (pos0[i], theta0[i], len0[i]), width);
+                    // A non-finite value makes `moved` NaN or infinite,
+                    // except a NaN length, which `max` drops.
+                    flagged |= (moved + slack[i] > limit) | moved.is_nan() | !l.is_finite();
+                }
+                flagged
+            },
+        )
     }
 
     /// Rebuild the list for `state`.

@@ -53,14 +53,20 @@ impl CellState {
             &self.theta[range.clone()],
             &self.len[range],
         );
-        let mut bad = false;
-        for i in 0..pos.len() {
-            bad |= !(pos[i].x.is_finite()
-                & pos[i].y.is_finite()
-                & theta[i].is_finite()
-                & len[i].is_finite());
-        }
-        bad
+        crate::contact_batch::on_widest(
+            #[inline(always)]
+            || {
+                let (theta, len) = (&theta[..pos.len()], &len[..pos.len()]);
+                let mut bad = false;
+                for i in 0..pos.len() {
+                    bad |= !(pos[i].x.is_finite()
+                        & pos[i].y.is_finite()
+                        & theta[i].is_finite()
+                        & len[i].is_finite());
+                }
+                bad
+            },
+        )
     }
 
     /// Empty every array, keeping their capacity.
