@@ -280,7 +280,14 @@ pub struct ContactForces {
 struct ChunkScratch {
     /// Candidate buffer of [`NeighbourGrid::near_pairs`].
     near: Vec<u32>,
-    /// Reactions on rods beyond the chunk: (sorted index, force, torque).
+    /// Reactions on rods of the next chunk: (sorted index, force, torque),
+    /// in evaluation order. Most reactions that leave a chunk go there
+    /// (the rods of one row of a strip, see
+    /// [`crate::neighbours::STRIP`]); each chunk adds its own share on the
+    /// pool.
+    next: Vec<(u32, DVec2, f64)>,
+    /// Reactions on rods further on (across strips, and on rods appended
+    /// by divisions), in evaluation order.
     remote: Vec<(u32, DVec2, f64)>,
     /// Largest overlap in the chunk's pairs.
     max_overlap: f64,
@@ -382,15 +389,18 @@ fn chunk_contacts(
     out.fill((DVec2::ZERO, 0.0));
     let ChunkScratch {
         near,
+        next,
         remote,
         max_overlap,
     } = scratch;
+    next.clear();
     remote.clear();
     *max_overlap = 0.0;
     let mut sink = ChunkSink {
         base,
         end,
         out,
+        next,
         remote,
         max_overlap: 0.0,
     };
@@ -414,6 +424,7 @@ struct ChunkSink<'a> {
     base: usize,
     end: usize,
     out: &'a mut [(DVec2, f64)],
+    next: &'a mut Vec<(u32, DVec2, f64)>,
     remote: &'a mut Vec<(u32, DVec2, f64)>,
     max_overlap: f64,
 }
@@ -441,6 +452,8 @@ impl ChunkSink<'_> {
                 let slot = &mut self.out[m - self.base];
                 slot.0 += reaction;
                 slot.1 += c.torque_second;
+            } else if m < self.end + KERNEL_CHUNK {
+                self.next.push((c.second, reaction, c.torque_second));
             } else {
                 self.remote.push((c.second, reaction, c.torque_second));
             }
@@ -488,14 +501,34 @@ impl ContactForces {
         crate::parallel::map_items(pool_for(pool, n), work, |(c, (out, scratch))| {
             chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
         });
+        // The reactions across chunks, added in chunk order and each
+        // chunk's in evaluation order, as one serial loop over every chunk's
+        // list would add them. A rod of chunk t gets such reactions from
+        // chunk t − 1's `next` and from earlier chunks' `remote` only, so
+        // adding every `remote` first, then each chunk's `next` in its own
+        // task on the pool, keeps that order for every rod.
         self.max_overlap = 0.0;
-        for scratch in &self.chunks[..chunks] {
-            self.max_overlap = self.max_overlap.max(scratch.max_overlap);
-            for &(m, f, t) in &scratch.remote {
-                let slot = &mut self.sorted[m as usize];
+        let pool = pool_for(pool, n);
+        let add = |sorted: &mut [(DVec2, f64)], base: usize, list: &[(u32, DVec2, f64)]| {
+            for &(m, f, t) in list {
+                let slot = &mut sorted[m as usize - base];
                 slot.0 += f;
                 slot.1 += t;
             }
+        };
+        for scratch in &self.chunks[..chunks] {
+            self.max_overlap = self.max_overlap.max(scratch.max_overlap);
+            add(&mut self.sorted, 0, &scratch.remote);
+            if pool.is_none() {
+                add(&mut self.sorted, 0, &scratch.next);
+            }
+        }
+        if pool.is_some() {
+            let work = (self.sorted.chunks_mut(KERNEL_CHUNK).enumerate().skip(1))
+                .zip(&self.chunks[..chunks]);
+            crate::parallel::map_items(pool, work, |((t, part), before)| {
+                add(part, t * KERNEL_CHUNK, &before.next);
+            });
         }
         // Back to packed order: a gather through the ranks, so it splits
         // into independent ranges of cells. Every entry is written (`rank`
