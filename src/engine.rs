@@ -360,20 +360,63 @@ type WriteBackQuery<'w, 's> = Query<
 
 /// Write the positions, angles and lengths of `state` back to the cells.
 /// The query visits cells in the order they were packed, so this copies
-/// ranges of cells (on `pool`'s threads from 512 cells); a mismatch (never
-/// expected) falls back to lookups.
+/// ranges of cells (on `pool`'s threads from 512 cells), each range after
+/// checking that its entities are the packed ones; a mismatch (never
+/// expected) falls back to lookups for every cell.
 fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>) {
-    let mut packed = 0;
-    let mut in_order = true;
-    for (entity, ..) in cells
+    let packed: usize = cells
         .contiguous_iter()
         .expect("the stepped components are stored in tables")
-    {
-        let range = packed..packed + entity.len();
-        in_order &= state.entity.get(range.clone()) == Some(entity);
-        packed = range.end;
+        .map(|(entity, ..)| entity.len())
+        .sum();
+    let mut in_order = packed == state.len();
+    if in_order {
+        let mut items = Vec::new();
+        let mut from = 0;
+        for (entity, pos, theta, len) in cells
+            .contiguous_iter_mut()
+            .expect("the stepped components are stored in tables")
+        {
+            // `split` marks the components changed, as writing through `Mut` does.
+            let (pos, theta, len) = (
+                ContiguousMut::split(pos).0,
+                ContiguousMut::split(theta).0,
+                ContiguousMut::split(len).0,
+            );
+            for (((entity, pos), theta), len) in entity
+                .chunks(PASS_CHUNK)
+                .zip(pos.chunks_mut(PASS_CHUNK))
+                .zip(theta.chunks_mut(PASS_CHUNK))
+                .zip(len.chunks_mut(PASS_CHUNK))
+            {
+                let size = pos.len();
+                items.push((from, entity, pos, theta, len));
+                from += size;
+            }
+        }
+        let same = map_items(
+            pool_for(pool, packed),
+            items,
+            |(from, entity, pos, theta, len)| {
+                let range = from..from + pos.len();
+                if state.entity[range.clone()] != *entity {
+                    return false;
+                }
+                for (p, x) in pos.iter_mut().zip(&state.pos[range.clone()]) {
+                    p.0 = *x;
+                }
+                for (o, x) in theta.iter_mut().zip(&state.theta[range.clone()]) {
+                    o.0 = *x;
+                }
+                for (l, x) in len.iter_mut().zip(&state.len[range]) {
+                    l.0 = *x;
+                }
+                true
+            },
+        );
+        in_order = same.into_iter().all(|s| s);
     }
-    if !in_order || packed != state.len() {
+    if !in_order {
         for i in 0..state.len() {
             if let Ok((_, mut p, mut o, mut l)) = cells.get_mut(state.entity[i]) {
                 p.0 = state.pos[i];
@@ -381,42 +424,7 @@ fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>
                 l.0 = state.len[i];
             }
         }
-        return;
     }
-    let mut items = Vec::new();
-    let mut from = 0;
-    for (_, pos, theta, len) in cells
-        .contiguous_iter_mut()
-        .expect("the stepped components are stored in tables")
-    {
-        // `split` marks the components changed, as writing through `Mut` does.
-        let (pos, theta, len) = (
-            ContiguousMut::split(pos).0,
-            ContiguousMut::split(theta).0,
-            ContiguousMut::split(len).0,
-        );
-        for ((pos, theta), len) in pos
-            .chunks_mut(PASS_CHUNK)
-            .zip(theta.chunks_mut(PASS_CHUNK))
-            .zip(len.chunks_mut(PASS_CHUNK))
-        {
-            let size = pos.len();
-            items.push((from, pos, theta, len));
-            from += size;
-        }
-    }
-    map_items(pool_for(pool, packed), items, |(from, pos, theta, len)| {
-        let range = from..from + pos.len();
-        for (p, x) in pos.iter_mut().zip(&state.pos[range.clone()]) {
-            p.0 = *x;
-        }
-        for (o, x) in theta.iter_mut().zip(&state.theta[range.clone()]) {
-            o.0 = *x;
-        }
-        for (l, x) in len.iter_mut().zip(&state.len[range]) {
-            l.0 = *x;
-        }
-    });
 }
 
 /// Pack the cells and bring the neighbour list up to date: it is rebuilt

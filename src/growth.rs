@@ -8,6 +8,7 @@
 //! not depend on threads, step size or method.
 
 use crate::components::{CellId, GrowthRate, Length, Orientation, Population, Position};
+use crate::parallel::{PASS_CHUNK, map_items};
 use crate::params::{Populations, RateRedraw};
 use bevy_ecs::prelude::*;
 use glam::DVec2;
@@ -234,6 +235,7 @@ pub fn divide_cells(
     mut failure: ResMut<SimFailure>,
     mut count: ResMut<crate::engine::CellCount>,
     mut divisions: ResMut<crate::neighbour_list::NewDivisions>,
+    workers: Res<crate::engine::Workers>,
 ) {
     // A failed step did not advance the cells; nothing divides in it.
     if failure.0.is_some() {
@@ -242,19 +244,32 @@ pub fn divide_cells(
     // Most steps divide no cell, and the rest a few: find them from the
     // lengths' slices (in query order, table by table), and wrap only
     // those cells' components for writing.
-    let mut due = Vec::new();
+    // The scan runs in ranges on the team (in query order either way).
+    let mut ranges = Vec::new();
     let mut index = 0;
     for (entity, _, _, len, _, pop, _) in cells
         .contiguous_iter()
         .expect("the growth components are stored in tables")
     {
-        for (k, (l, p)) in len.iter().zip(pop).enumerate() {
-            if l.0 >= populations.get(p.0).division_length {
-                due.push((index + k, entity[k]));
-            }
+        for lo in (0..entity.len()).step_by(PASS_CHUNK) {
+            let hi = (lo + PASS_CHUNK).min(entity.len());
+            ranges.push((index + lo, &entity[lo..hi], &len[lo..hi], &pop[lo..hi]));
         }
         index += entity.len();
     }
+    let pool = crate::mechanics::pool_for(workers.pool.as_ref(), index);
+    let due: Vec<(usize, Entity)> = map_items(pool, ranges, |(from, entity, len, pop)| {
+        let mut due = Vec::new();
+        for (k, (l, p)) in len.iter().zip(pop).enumerate() {
+            if l.0 >= populations.get(p.0).division_length {
+                due.push((from + k, entity[k]));
+            }
+        }
+        due
+    })
+    .into_iter()
+    .flatten()
+    .collect();
     for (index, entity) in due {
         let Ok((entity, mut pos, theta, mut len, mut rate, pop, mut id)) = cells.get_mut(entity)
         else {

@@ -273,6 +273,9 @@ pub struct ContactForces {
     pub max_overlap: f64,
     sorted: Vec<(DVec2, f64)>,
     chunks: Vec<ChunkScratch>,
+    /// For each chunk, the (chunk, start, end) of the earlier chunks'
+    /// [`ChunkScratch::far_runs`] that land on it, in chunk order.
+    incoming: Vec<Vec<(u32, u32, u32)>>,
 }
 
 /// Per-chunk scratch of the force kernel, kept between steps.
@@ -287,8 +290,13 @@ struct ChunkScratch {
     /// pool.
     next: Vec<(u32, DVec2, f64)>,
     /// Reactions on rods further on (across strips, and on rods appended
-    /// by divisions), in evaluation order.
-    remote: Vec<(u32, DVec2, f64)>,
+    /// by divisions): (sorted index, place in evaluation order, force,
+    /// torque). On the pool they are sorted by the chunk they land on, in
+    /// evaluation order within each.
+    remote: Vec<(u32, u32, DVec2, f64)>,
+    /// After that sort, each run of `remote` that lands on one chunk:
+    /// (chunk, start, end).
+    far_runs: Vec<(u32, u32, u32)>,
     /// Largest overlap in the chunk's pairs.
     max_overlap: f64,
 }
@@ -376,7 +384,9 @@ impl<'a> Partners<'a> {
 /// with every partner after them in sorted order: each pair is evaluated
 /// once, in batches ([`crate::contact_batch`]). Actions and reactions on
 /// rods inside the chunk go into `out`; reactions on rods after the chunk
-/// go into `scratch.remote`, in evaluation order.
+/// go into `scratch.next` and `scratch.remote`, in evaluation order. With
+/// `by_chunk`, `scratch.remote` is then sorted into runs by the chunk they
+/// land on (`scratch.far_runs`).
 fn chunk_contacts(
     rods: &[Rod],
     partners: Partners<'_>,
@@ -384,6 +394,7 @@ fn chunk_contacts(
     base: usize,
     out: &mut [(DVec2, f64)],
     scratch: &mut ChunkScratch,
+    by_chunk: bool,
 ) {
     let end = base + out.len();
     out.fill((DVec2::ZERO, 0.0));
@@ -391,10 +402,12 @@ fn chunk_contacts(
         near,
         next,
         remote,
+        far_runs,
         max_overlap,
     } = scratch;
     next.clear();
     remote.clear();
+    far_runs.clear();
     *max_overlap = 0.0;
     let mut sink = ChunkSink {
         base,
@@ -417,6 +430,19 @@ fn chunk_contacts(
         sink.add(batch, rods, law);
     });
     *max_overlap = sink.max_overlap;
+    if by_chunk {
+        // By chunk, then by place: the order is total, so an unstable sort
+        // (in place) keeps each run in evaluation order.
+        let chunk_of = |e: &(u32, u32, DVec2, f64)| e.0 / KERNEL_CHUNK as u32;
+        remote.sort_unstable_by_key(|e| (u64::from(chunk_of(e)) << 32) | u64::from(e.1));
+        for (i, e) in remote.iter().enumerate() {
+            let (t, i) = (chunk_of(e), i as u32);
+            match far_runs.last_mut() {
+                Some(run) if run.0 == t => run.2 = i + 1,
+                _ => far_runs.push((t, i, i + 1)),
+            }
+        }
+    }
 }
 
 /// Where [`chunk_contacts`] adds its contacts.
@@ -425,7 +451,7 @@ struct ChunkSink<'a> {
     end: usize,
     out: &'a mut [(DVec2, f64)],
     next: &'a mut Vec<(u32, DVec2, f64)>,
-    remote: &'a mut Vec<(u32, DVec2, f64)>,
+    remote: &'a mut Vec<(u32, u32, DVec2, f64)>,
     max_overlap: f64,
 }
 
@@ -455,7 +481,9 @@ impl ChunkSink<'_> {
             } else if m < self.end + KERNEL_CHUNK {
                 self.next.push((c.second, reaction, c.torque_second));
             } else {
-                self.remote.push((c.second, reaction, c.torque_second));
+                let place = self.remote.len() as u32;
+                self.remote
+                    .push((c.second, place, reaction, c.torque_second));
             }
         }
         self.max_overlap = max_overlap;
@@ -498,17 +526,22 @@ impl ContactForces {
             .enumerate();
         // Chunks go to tasks in contiguous groups (crate::parallel), so a
         // task's rods are near each other in the grid's sorted order.
-        crate::parallel::map_items(pool_for(pool, n), work, |(c, (out, scratch))| {
-            chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch);
+        let pool = pool_for(pool, n);
+        crate::parallel::map_items(pool, work, |(c, (out, scratch))| {
+            let base = c * KERNEL_CHUNK;
+            chunk_contacts(rods, partners, law, base, out, scratch, pool.is_some());
         });
         // The reactions across chunks, added in chunk order and each
         // chunk's in evaluation order, as one serial loop over every chunk's
-        // list would add them. A rod of chunk t gets such reactions from
-        // chunk t − 1's `next` and from earlier chunks' `remote` only, so
-        // adding every `remote` first, then each chunk's `next` in its own
-        // task on the pool, keeps that order for every rod.
+        // lists would add them. A rod of chunk t gets such reactions from
+        // chunk t − 1's `next` and from the `remote` of earlier chunks
+        // only, so on the pool each chunk adds, in its own task, the runs
+        // of earlier chunks' `remote` that land on it, in chunk order, and
+        // then chunk t − 1's `next`: every rod's additions in their order.
         self.max_overlap = 0.0;
-        let pool = pool_for(pool, n);
+        for scratch in &self.chunks[..chunks] {
+            self.max_overlap = self.max_overlap.max(scratch.max_overlap);
+        }
         let add = |sorted: &mut [(DVec2, f64)], base: usize, list: &[(u32, DVec2, f64)]| {
             for &(m, f, t) in list {
                 let slot = &mut sorted[m as usize - base];
@@ -516,18 +549,43 @@ impl ContactForces {
                 slot.1 += t;
             }
         };
-        for scratch in &self.chunks[..chunks] {
-            self.max_overlap = self.max_overlap.max(scratch.max_overlap);
-            add(&mut self.sorted, 0, &scratch.remote);
-            if pool.is_none() {
+        let add_far =
+            |sorted: &mut [(DVec2, f64)], base: usize, list: &[(u32, u32, DVec2, f64)]| {
+                for &(m, _, f, t) in list {
+                    let slot = &mut sorted[m as usize - base];
+                    slot.0 += f;
+                    slot.1 += t;
+                }
+            };
+        if pool.is_none() {
+            for scratch in &self.chunks[..chunks] {
+                add_far(&mut self.sorted, 0, &scratch.remote);
                 add(&mut self.sorted, 0, &scratch.next);
             }
-        }
-        if pool.is_some() {
-            let work = (self.sorted.chunks_mut(KERNEL_CHUNK).enumerate().skip(1))
-                .zip(&self.chunks[..chunks]);
-            crate::parallel::map_items(pool, work, |((t, part), before)| {
-                add(part, t * KERNEL_CHUNK, &before.next);
+        } else {
+            self.incoming.resize_with(chunks, Vec::new);
+            for runs in &mut self.incoming[..chunks] {
+                runs.clear();
+            }
+            for (c, scratch) in self.chunks[..chunks].iter().enumerate() {
+                for &(t, lo, hi) in &scratch.far_runs {
+                    self.incoming[t as usize].push((c as u32, lo, hi));
+                }
+            }
+            let (from, incoming) = (&self.chunks, &self.incoming);
+            let work = self.sorted.chunks_mut(KERNEL_CHUNK).enumerate();
+            crate::parallel::map_items(pool, work, |(t, part)| {
+                let base = t * KERNEL_CHUNK;
+                for &(c, lo, hi) in &incoming[t] {
+                    add_far(
+                        part,
+                        base,
+                        &from[c as usize].remote[lo as usize..hi as usize],
+                    );
+                }
+                if t > 0 {
+                    add(part, base, &from[t - 1].next);
+                }
             });
         }
         // Back to packed order: a gather through the ranks, so it splits
