@@ -119,14 +119,19 @@ impl<'a> Dynamics<'a> {
     pub fn stiffness_bound(&mut self, state: &CellState) -> Result<f64, StepError> {
         let mut k = vec![0.0; state.len()];
         let (f0, d) = (self.physics.stiffness, self.physics.width);
-        let law = self.law;
-        self.list()
-            .for_each_contact(state, law, |a, b, c| {
-                let kc = 1.5 * f0 * (d * c.overlap).sqrt();
-                k[a] += kc;
-                k[b] += kc;
+        let (law, pool) = (self.law, self.pool);
+        // The contacts' stiffnesses on the pool, in the serial visit's
+        // order, then summed per cell in that order.
+        let stiffness = self
+            .list()
+            .collect_contacts(state, law, pool, |a, b, c| {
+                Some((a as u32, b as u32, 1.5 * f0 * (d * c.overlap).sqrt()))
             })
             .map_err(|e| StepError::new(e.to_string()))?;
+        for (a, b, kc) in stiffness {
+            k[a as usize] += kc;
+            k[b as usize] += kc;
+        }
         Ok(k.iter()
             .zip(&state.len)
             .map(|(k, l)| 8.0 * k / (self.physics.friction * l))

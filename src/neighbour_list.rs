@@ -366,7 +366,7 @@ impl NeighbourList {
                 }
             }
             if kept && !verdict.over.is_empty() {
-                kept = self.relist(state, width, &verdict.over);
+                kept = self.relist(state, width, &verdict.over, pool);
             }
             if !kept {
                 self.rebuild_on(state, width, pool)?;
@@ -402,7 +402,7 @@ impl NeighbourList {
     /// cells or when enough cells have been listed again since the last
     /// rebuild (their sorted places no longer follow the grid); the caller
     /// then rebuilds.
-    fn relist(&mut self, state: &CellState, width: f64, over: &[u32]) -> bool {
+    fn relist(&mut self, state: &CellState, width: f64, over: &[u32], pool: Option<&Team>) -> bool {
         let n = state.len();
         if over.len() > MAX_RELISTED || self.moved_out + over.len() > max_appended(n) {
             return false;
@@ -417,21 +417,30 @@ impl NeighbourList {
             r.theta[i] = state.theta[i];
             r.len[i] = state.len[i];
             r.slack[i] = 0.0;
-            for j in 0..n {
-                let h = 0.5 * (r.len[j] - width).max(0.0);
-                let within = reach + r.slack[j];
-                if j == i || (r.pos[j] - rod.c).length() >= rod.h + h + within {
-                    continue;
+            // Every reference against this cell's axis, in ranges on the
+            // team (the pairs are sorted below, so their order is not kept).
+            let (r, rank) = (&self.reference, &self.rank);
+            let starts = (0..n).step_by(PASS_CHUNK);
+            let found = map_items(pool_for(pool, n), starts, |lo| {
+                let mut found = Vec::new();
+                for j in lo..(lo + PASS_CHUNK).min(n) {
+                    let h = 0.5 * (r.len[j] - width).max(0.0);
+                    let within = reach + r.slack[j];
+                    if j == i || (r.pos[j] - rod.c).length() >= rod.h + h + within {
+                        continue;
+                    }
+                    let other = Rod::new(r.pos[j], r.theta[j], r.len[j], width);
+                    let cp = crate::geometry::closest_points_segments(
+                        rod.c, rod.u, rod.h, other.c, other.u, other.h,
+                    );
+                    if (cp.on_a - cp.on_b).length() < within {
+                        let (a, b) = (rank[i], rank[j]);
+                        found.push((a.min(b), a.max(b)));
+                    }
                 }
-                let other = Rod::new(r.pos[j], r.theta[j], r.len[j], width);
-                let cp = crate::geometry::closest_points_segments(
-                    rod.c, rod.u, rod.h, other.c, other.u, other.h,
-                );
-                if (cp.on_a - cp.on_b).length() < within {
-                    let (a, b) = (self.rank[i], self.rank[j]);
-                    extra.push((a.min(b), a.max(b)));
-                }
-            }
+                found
+            });
+            extra.extend(found.into_iter().flatten());
         }
         extra.sort_unstable();
         extra.dedup();
