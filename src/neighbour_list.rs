@@ -456,28 +456,37 @@ impl NeighbourList {
 
     /// The list's pairs for `n` rods with `extra` (sorted, new) merged in.
     fn add_pairs(&mut self, n: usize, extra: &[(u32, u32)]) {
-        if extra.is_empty() && self.start.len() == n + 1 {
-            return;
-        }
         let old = self.start.len() - 1;
-        let mut start = Vec::with_capacity(n + 1);
-        let mut partners = Vec::with_capacity(self.partners.len() + extra.len());
-        let mut e = 0;
-        for k in 0..n {
-            start.push(partners.len() as u32);
-            if k < old {
-                partners.extend_from_slice(
-                    &self.partners[self.start[k] as usize..self.start[k + 1] as usize],
-                );
+        assert!(old <= n, "the list's rods are more than the state's");
+        let end = self.partners.len();
+        // Rods appended since the list was built: no partners yet.
+        self.start.resize(n + 1, end as u32);
+        let Some(&(first, _)) = extra.first() else {
+            return;
+        };
+        // In place, from the back: each rod's segment from the first with
+        // a new pair on moves up by the new pairs before its end, and takes
+        // its own new ones after its old ones. Rods before the first keep
+        // their segments where they are.
+        let (start, partners) = (&mut self.start, &mut self.partners);
+        partners.resize(end + extra.len(), 0);
+        let mut write = partners.len();
+        let mut e = extra.len();
+        let mut old_end = end;
+        start[n] = write as u32;
+        for k in (first as usize..n).rev() {
+            while e > 0 && extra[e - 1].0 as usize == k {
+                write -= 1;
+                partners[write] = extra[e - 1].1;
+                e -= 1;
             }
-            while e < extra.len() && extra[e].0 as usize == k {
-                partners.push(extra[e].1);
-                e += 1;
-            }
+            let old_start = start[k] as usize;
+            write -= old_end - old_start;
+            partners.copy_within(old_start..old_end, write);
+            start[k] = write as u32;
+            old_end = old_start;
         }
-        start.push(partners.len() as u32);
-        self.start = start;
-        self.partners = partners;
+        debug_assert!(e == 0 && write == old_end);
     }
 
     /// Take `divisions` into the list for `state`, whose cells are the
