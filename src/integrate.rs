@@ -171,17 +171,13 @@ pub fn slopes_on(
     out.resize(n, (DVec2::ZERO, 0.0));
     let items = out.chunks_mut(PASS_CHUNK).enumerate();
     map_items(crate::mechanics::pool_for(pool, n), items, |(c, part)| {
-        let cells = c * PASS_CHUNK..c * PASS_CHUNK + part.len();
-        let (force, torque, len) = (
-            &forces.force[cells.clone()],
-            &forces.torque[cells.clone()],
-            &state.len[cells],
-        );
         on_widest(
             #[inline(always)]
             || {
-                let m = part.len();
-                let (force, torque, len) = (&force[..m], &torque[..m], &len[..m]);
+                // Every slice cut to the range: no bounds checks in the loop.
+                let (lo, m) = (c * PASS_CHUNK, part.len());
+                let force = &forces.force[lo..lo + m];
+                let (torque, len) = (&forces.torque[lo..lo + m], &state.len[lo..lo + m]);
                 for k in 0..m {
                     part[k] = motion(force[k], torque[k], len[k], friction);
                 }
@@ -650,16 +646,16 @@ impl Stage {
         one: &CellState,
         forces: &ContactForces,
         f0: &[(DVec2, f64)],
-        cells: std::ops::Range<usize>,
+        lo: usize,
     ) {
         on_widest(
             #[inline(always)]
-            || self.apply_lanes(two, y0, one, forces, f0, cells),
+            || self.apply_lanes(two, y0, one, forces, f0, lo),
         );
     }
 
-    /// Every slice is cut to the range first, so the loop has no bounds
-    /// checks and vectorizes.
+    /// Cells `lo..` as many as `two` holds. Every slice is cut to that
+    /// range first, so the loop has no bounds checks and vectorizes.
     #[inline(always)]
     fn apply_lanes(
         &self,
@@ -668,7 +664,7 @@ impl Stage {
         one: &CellState,
         forces: &ContactForces,
         f0: &[(DVec2, f64)],
-        cells: std::ops::Range<usize>,
+        lo: usize,
     ) {
         let Self {
             c0,
@@ -679,28 +675,13 @@ impl Stage {
             h,
             friction,
         } = *self;
-        let n = pos2.len();
+        let (n, hi) = (pos2.len(), lo + pos2.len());
         let (theta2, len2) = (&mut theta2[..n], &mut len2[..n]);
-        let (y0_pos, y0_theta, y0_len, y0_rate) = (
-            &y0.pos[cells.clone()],
-            &y0.theta[cells.clone()],
-            &y0.len[cells.clone()],
-            &y0.rate[cells.clone()],
-        );
-        let (one_pos, one_theta, one_len) = (
-            &one.pos[cells.clone()],
-            &one.theta[cells.clone()],
-            &one.len[cells.clone()],
-        );
-        let (force, torque, f0) = (
-            &forces.force[cells.clone()],
-            &forces.torque[cells.clone()],
-            &f0[cells],
-        );
-        let (y0_pos, y0_theta, y0_len, y0_rate) =
-            (&y0_pos[..n], &y0_theta[..n], &y0_len[..n], &y0_rate[..n]);
-        let (one_pos, one_theta, one_len) = (&one_pos[..n], &one_theta[..n], &one_len[..n]);
-        let (force, torque, f0) = (&force[..n], &torque[..n], &f0[..n]);
+        let (y0_pos, y0_theta) = (&y0.pos[lo..hi], &y0.theta[lo..hi]);
+        let (y0_len, y0_rate) = (&y0.len[lo..hi], &y0.rate[lo..hi]);
+        let (one_pos, one_theta, one_len) =
+            (&one.pos[lo..hi], &one.theta[lo..hi], &one.len[lo..hi]);
+        let (force, torque, f0) = (&forces.force[lo..hi], &forces.torque[lo..hi], &f0[lo..hi]);
         for k in 0..n {
             let (fv, fw) = motion(force[k], torque[k], one_len[k], friction);
             let (gv, gw) = f0[k];
@@ -778,31 +759,19 @@ impl RkcStages {
             map_items(pool, items, |(c, (one, mut two))| {
                 let lo = c * PASS_CHUNK;
                 copy_cells(&mut two, y0, lo);
-                let m = one.len();
-                let cells = lo..lo + m;
+                let (m, hi) = (one.len(), lo + one.len());
                 // Positions, angles and lengths are written below.
-                one.entity.copy_from_slice(&y0.entity[cells.clone()]);
-                one.rate.copy_from_slice(&y0.rate[cells.clone()]);
-                one.pop.copy_from_slice(&y0.pop[cells.clone()]);
-                let (y0_pos, y0_theta, y0_len, y0_rate, f0) = (
-                    &y0.pos[cells.clone()],
-                    &y0.theta[cells.clone()],
-                    &y0.len[cells.clone()],
-                    &y0.rate[cells.clone()],
-                    &f0[cells],
-                );
+                one.entity.copy_from_slice(&y0.entity[lo..hi]);
+                one.rate.copy_from_slice(&y0.rate[lo..hi]);
+                one.pop.copy_from_slice(&y0.pop[lo..hi]);
                 on_widest(
                     #[inline(always)]
                     || {
                         let (pos, theta, len) =
                             (&mut one.pos[..m], &mut one.theta[..m], &mut one.len[..m]);
-                        let (y0_pos, y0_theta, y0_len, y0_rate, f0) = (
-                            &y0_pos[..m],
-                            &y0_theta[..m],
-                            &y0_len[..m],
-                            &y0_rate[..m],
-                            &f0[..m],
-                        );
+                        let (y0_pos, y0_theta) = (&y0.pos[lo..hi], &y0.theta[lo..hi]);
+                        let (y0_len, y0_rate) = (&y0.len[lo..hi], &y0.rate[lo..hi]);
+                        let f0 = &f0[lo..hi];
                         for k in 0..m {
                             let (v, w) = f0[k];
                             pos[k] = y0_pos[k] + mu1 * h * v;
@@ -837,30 +806,22 @@ impl RkcStages {
                 friction,
             };
             map_items(pool, items, |(c, (pos2, theta2, len2, _))| {
-                let cells = c * PASS_CHUNK..c * PASS_CHUNK + pos2.len();
-                stage.apply((pos2, theta2, len2), y0, one, forces, f0, cells);
+                stage.apply((pos2, theta2, len2), y0, one, forces, f0, c * PASS_CHUNK);
             });
             std::mem::swap(prev, prev2);
         }
         let (y0, prev) = (&*y0, &*prev);
         let items = state.chunks_mut(PASS_CHUNK).enumerate();
         let moves = map_items(pool, items, |(c, (pos, theta, len, _))| {
-            let m = pos.len();
-            let cells = c * PASS_CHUNK..c * PASS_CHUNK + m;
-            let (y0_pos, y0_theta, y0_len, y0_rate) = (
-                &y0.pos[cells.clone()],
-                &y0.theta[cells.clone()],
-                &y0.len[cells.clone()],
-                &y0.rate[cells.clone()],
-            );
-            let (last_pos, last_theta) = (&prev.pos[cells.clone()], &prev.theta[cells]);
+            let (lo, m) = (c * PASS_CHUNK, pos.len());
+            let hi = lo + m;
             on_widest(
                 #[inline(always)]
                 || {
                     let (theta, len) = (&mut theta[..m], &mut len[..m]);
-                    let (y0_pos, y0_theta, y0_len, y0_rate) =
-                        (&y0_pos[..m], &y0_theta[..m], &y0_len[..m], &y0_rate[..m]);
-                    let (last_pos, last_theta) = (&last_pos[..m], &last_theta[..m]);
+                    let (y0_pos, y0_theta) = (&y0.pos[lo..hi], &y0.theta[lo..hi]);
+                    let (y0_len, y0_rate) = (&y0.len[lo..hi], &y0.rate[lo..hi]);
+                    let (last_pos, last_theta) = (&prev.pos[lo..hi], &prev.theta[lo..hi]);
                     largest_of(m, |k| {
                         let dr = (last_pos[k] - y0_pos[k]).length();
                         let dth = (last_theta[k] - y0_theta[k]).abs();
@@ -1446,7 +1407,7 @@ mod tests {
             let mut next = two.clone();
             let (pos, theta, len, _) = next.chunks_mut(n).next().unwrap();
             crate::contact_batch::on_width(width, || {
-                stage.apply_lanes((pos, theta, len), &y0, &one, &forces, &f0, 0..n)
+                stage.apply_lanes((pos, theta, len), &y0, &one, &forces, &f0, 0)
             });
             let bits = |s: &CellState| -> Vec<u64> {
                 (s.pos.iter().flat_map(|p| [p.x, p.y]))

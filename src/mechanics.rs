@@ -278,22 +278,27 @@ pub struct ContactForces {
     incoming: Vec<Vec<(u32, u32, u32)>>,
 }
 
+/// A reaction on a rod outside the chunk that evaluated it: (sorted
+/// index, place in the chunk's list in evaluation order, force, torque).
+/// The place orders [`ChunkScratch::remote`]'s sort; the padding after the
+/// index would take its room anyway.
+type Reaction = (u32, u32, DVec2, f64);
+const _: () = assert!(std::mem::size_of::<Reaction>() == 32);
+
 /// Per-chunk scratch of the force kernel, kept between steps.
 #[derive(Clone, Debug, Default)]
 struct ChunkScratch {
     /// Candidate buffer of [`NeighbourGrid::near_pairs`].
     near: Vec<u32>,
-    /// Reactions on rods of the next chunk: (sorted index, force, torque),
-    /// in evaluation order. Most reactions that leave a chunk go there
+    /// Reactions on rods of the next chunk, in evaluation order. Most reactions that leave a chunk go there
     /// (the rods of one row of a strip, see
     /// [`crate::neighbours::STRIP`]); each chunk adds its own share on the
     /// pool.
-    next: Vec<(u32, DVec2, f64)>,
+    next: Vec<Reaction>,
     /// Reactions on rods further on (across strips, and on rods appended
-    /// by divisions): (sorted index, place in evaluation order, force,
-    /// torque). On the pool they are sorted by the chunk they land on, in
-    /// evaluation order within each.
-    remote: Vec<(u32, u32, DVec2, f64)>,
+    /// by divisions). On the pool they are sorted by the chunk they land
+    /// on, in evaluation order within each.
+    remote: Vec<Reaction>,
     /// After that sort, each run of `remote` that lands on one chunk:
     /// (chunk, start, end).
     far_runs: Vec<(u32, u32, u32)>,
@@ -433,7 +438,7 @@ fn chunk_contacts(
     if by_chunk {
         // By chunk, then by place: the order is total, so an unstable sort
         // (in place) keeps each run in evaluation order.
-        let chunk_of = |e: &(u32, u32, DVec2, f64)| e.0 / KERNEL_CHUNK as u32;
+        let chunk_of = |e: &Reaction| e.0 / KERNEL_CHUNK as u32;
         remote.sort_unstable_by_key(|e| (u64::from(chunk_of(e)) << 32) | u64::from(e.1));
         for (i, e) in remote.iter().enumerate() {
             let (t, i) = (chunk_of(e), i as u32);
@@ -450,8 +455,8 @@ struct ChunkSink<'a> {
     base: usize,
     end: usize,
     out: &'a mut [(DVec2, f64)],
-    next: &'a mut Vec<(u32, DVec2, f64)>,
-    remote: &'a mut Vec<(u32, u32, DVec2, f64)>,
+    next: &'a mut Vec<Reaction>,
+    remote: &'a mut Vec<Reaction>,
     max_overlap: f64,
 }
 
@@ -478,12 +483,13 @@ impl ChunkSink<'_> {
                 let slot = &mut self.out[m - self.base];
                 slot.0 += reaction;
                 slot.1 += c.torque_second;
-            } else if m < self.end + KERNEL_CHUNK {
-                self.next.push((c.second, reaction, c.torque_second));
             } else {
-                let place = self.remote.len() as u32;
-                self.remote
-                    .push((c.second, place, reaction, c.torque_second));
+                let list = if m < self.end + KERNEL_CHUNK {
+                    &mut *self.next
+                } else {
+                    &mut *self.remote
+                };
+                list.push((c.second, list.len() as u32, reaction, c.torque_second));
             }
         }
         self.max_overlap = max_overlap;
@@ -542,24 +548,16 @@ impl ContactForces {
         for scratch in &self.chunks[..chunks] {
             self.max_overlap = self.max_overlap.max(scratch.max_overlap);
         }
-        let add = |sorted: &mut [(DVec2, f64)], base: usize, list: &[(u32, DVec2, f64)]| {
-            for &(m, f, t) in list {
+        let add = |sorted: &mut [(DVec2, f64)], base: usize, list: &[Reaction]| {
+            for &(m, _, f, t) in list {
                 let slot = &mut sorted[m as usize - base];
                 slot.0 += f;
                 slot.1 += t;
             }
         };
-        let add_far =
-            |sorted: &mut [(DVec2, f64)], base: usize, list: &[(u32, u32, DVec2, f64)]| {
-                for &(m, _, f, t) in list {
-                    let slot = &mut sorted[m as usize - base];
-                    slot.0 += f;
-                    slot.1 += t;
-                }
-            };
         if pool.is_none() {
             for scratch in &self.chunks[..chunks] {
-                add_far(&mut self.sorted, 0, &scratch.remote);
+                add(&mut self.sorted, 0, &scratch.remote);
                 add(&mut self.sorted, 0, &scratch.next);
             }
         } else {
@@ -577,7 +575,7 @@ impl ContactForces {
             crate::parallel::map_items(pool, work, |(t, part)| {
                 let base = t * KERNEL_CHUNK;
                 for &(c, lo, hi) in &incoming[t] {
-                    add_far(
+                    add(
                         part,
                         base,
                         &from[c as usize].remote[lo as usize..hi as usize],
