@@ -16,7 +16,7 @@
 
 use crate::contact_batch::PairBatch;
 use crate::geometry::closest_points_segments;
-use crate::neighbours::{NeighbourGrid, Rod};
+use crate::neighbours::{NeighbourGrid, PREFETCH_MIN_CELLS, Rod, prefetch};
 use crate::parallel::{PASS_CHUNK, Team};
 use bevy_ecs::prelude::*;
 use glam::DVec2;
@@ -276,6 +276,9 @@ pub struct ContactForces {
     /// For each chunk, the (chunk, start, end) of the earlier chunks'
     /// [`ChunkScratch::far_runs`] that land on it, in chunk order.
     incoming: Vec<Vec<(u32, u32, u32)>>,
+    /// Colony size from which the kernel and the gather back fetch ahead
+    /// (`None`: [`PREFETCH_MIN_CELLS`]); tests set it to compare the bits.
+    prefetch_from: Option<usize>,
 }
 
 /// A reaction on a rod outside the chunk that evaluated it: (sorted
@@ -399,7 +402,7 @@ fn chunk_contacts(
     base: usize,
     out: &mut [(DVec2, f64)],
     scratch: &mut ChunkScratch,
-    by_chunk: bool,
+    Pass { by_chunk, ahead }: Pass,
 ) {
     let end = base + out.len();
     out.fill((DVec2::ZERO, 0.0));
@@ -424,11 +427,30 @@ fn chunk_contacts(
     };
     BATCH.with_borrow_mut(|batch| {
         batch.clear();
-        for k in base..end {
-            for &m in partners.of(k, near) {
-                batch.push(rods, k as u32, m);
-                if batch.is_full() {
-                    sink.add(batch, rods, law);
+        match partners {
+            // The list's partners are known ahead: in a large colony the
+            // rod [`AHEAD_PAIRS`] pairs on is fetched while these are copied.
+            Partners::List { start, partners } if ahead => {
+                for k in base..end {
+                    for j in start[k] as usize..start[k + 1] as usize {
+                        if let Some(&m) = partners.get(j + AHEAD_PAIRS) {
+                            prefetch(&rods[m as usize]);
+                        }
+                        batch.push(rods, k as u32, partners[j]);
+                        if batch.is_full() {
+                            sink.add(batch, rods, law);
+                        }
+                    }
+                }
+            }
+            _ => {
+                for k in base..end {
+                    for &m in partners.of(k, near) {
+                        batch.push(rods, k as u32, m);
+                        if batch.is_full() {
+                            sink.add(batch, rods, law);
+                        }
+                    }
                 }
             }
         }
@@ -449,6 +471,24 @@ fn chunk_contacts(
         }
     }
 }
+
+/// How [`chunk_contacts`] runs.
+#[derive(Clone, Copy)]
+struct Pass {
+    /// Sort the reactions on later chunks by the chunk they land on.
+    by_chunk: bool,
+    /// Fetch the partner rods ahead ([`prefetch`]).
+    ahead: bool,
+}
+
+/// How many listed pairs ahead [`chunk_contacts`] fetches a partner rod (in
+/// colonies of [`PREFETCH_MIN_CELLS`] or more). 16 to 64 did as well at 10⁵
+/// cells; 8 less well.
+const AHEAD_PAIRS: usize = 32;
+
+/// How many cells ahead the forces' gather back to packed order fetches
+/// a sorted rod's force (in colonies of [`PREFETCH_MIN_CELLS`] or more).
+const AHEAD_CELLS: usize = 16;
 
 /// Where [`chunk_contacts`] adds its contacts.
 struct ChunkSink<'a> {
@@ -533,9 +573,14 @@ impl ContactForces {
         // Chunks go to tasks in contiguous groups (crate::parallel), so a
         // task's rods are near each other in the grid's sorted order.
         let pool = pool_for(pool, n);
+        let ahead = n >= self.prefetch_from.unwrap_or(PREFETCH_MIN_CELLS);
         crate::parallel::map_items(pool, work, |(c, (out, scratch))| {
             let base = c * KERNEL_CHUNK;
-            chunk_contacts(rods, partners, law, base, out, scratch, pool.is_some());
+            let how = Pass {
+                by_chunk: pool.is_some(),
+                ahead,
+            };
+            chunk_contacts(rods, partners, law, base, out, scratch, how);
         });
         // The reactions across chunks, added in chunk order and each
         // chunk's in evaluation order, as one serial loop over every chunk's
@@ -598,8 +643,22 @@ impl ContactForces {
             .zip(self.torque.chunks_mut(PASS_CHUNK))
             .zip(rank.chunks(PASS_CHUNK));
         crate::parallel::map_items(pool_for(pool, n), items, |((force, torque), rank)| {
-            for ((f, t), &k) in force.iter_mut().zip(torque.iter_mut()).zip(rank) {
-                (*f, *t) = sorted[k as usize];
+            if ahead {
+                for (j, ((f, t), &k)) in force
+                    .iter_mut()
+                    .zip(torque.iter_mut())
+                    .zip(rank)
+                    .enumerate()
+                {
+                    if let Some(&a) = rank.get(j + AHEAD_CELLS) {
+                        prefetch(&sorted[a as usize]);
+                    }
+                    (*f, *t) = sorted[k as usize];
+                }
+            } else {
+                for ((f, t), &k) in force.iter_mut().zip(torque.iter_mut()).zip(rank) {
+                    (*f, *t) = sorted[k as usize];
+                }
             }
         });
     }
@@ -962,6 +1021,38 @@ mod tests {
             parallel.compute(&grid, &law(), Some(&pool));
             assert_eq!(serial.force, parallel.force);
             assert_eq!(serial.torque, parallel.torque);
+        }
+    }
+
+    #[test]
+    fn fetching_ahead_changes_no_bit() {
+        let mut list = crate::neighbour_list::NeighbourList::default();
+        let state = {
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(8);
+            let mut state = CellState::default();
+            for _ in 0..3000 {
+                let p = DVec2::new(rng.random_range(0.0..70.0), rng.random_range(0.0..70.0));
+                let (theta, len) = (rng.random_range(0.0..6.3), rng.random_range(1.0..6.0));
+                state.push(Entity::PLACEHOLDER, p, theta, len, 0.0, 0);
+            }
+            state
+        };
+        let pool = crate::parallel::Team::new(2);
+        for pool in [None, Some(&pool)] {
+            let mut plain = ContactForces {
+                prefetch_from: Some(usize::MAX),
+                ..Default::default()
+            };
+            list.forces(&state, &law(), pool, &mut plain).unwrap();
+            let mut ahead = ContactForces {
+                prefetch_from: Some(0),
+                ..Default::default()
+            };
+            list.forces(&state, &law(), pool, &mut ahead).unwrap();
+            assert!(plain.force.iter().any(|f| *f != DVec2::ZERO));
+            assert_eq!(plain.force, ahead.force);
+            assert_eq!(plain.torque, ahead.torque);
+            assert_eq!(plain.max_overlap, ahead.max_overlap);
         }
     }
 }

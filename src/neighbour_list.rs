@@ -34,7 +34,7 @@ use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
     for_each_contact_in, pool_for,
 };
-use crate::neighbours::{CellState, GridError, NeighbourGrid, Rod, fill_rods};
+use crate::neighbours::{CellState, GridError, NeighbourGrid, PREFETCH_MIN_CELLS, Rod, fill_rods};
 use crate::parallel::Team;
 use crate::parallel::{PASS_CHUNK, map_items};
 use bevy_ecs::prelude::*;
@@ -381,7 +381,13 @@ impl NeighbourList {
             .chunks_mut(PASS_CHUNK)
             .zip(source.chunks(PASS_CHUNK));
         map_items(pool_for(pool, n), items, |(rods, source)| {
-            fill_rods(rods, |k| source[k] as usize, state, width);
+            fill_rods(
+                rods,
+                |k| source[k] as usize,
+                state,
+                width,
+                n >= PREFETCH_MIN_CELLS,
+            );
         });
         Ok(())
     }

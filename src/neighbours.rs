@@ -235,17 +235,66 @@ impl Rod {
     }
 }
 
+/// Colony size from which the passes that read cells in another order
+/// than they are stored (the rod fill through the list's sorted order, the
+/// force kernel's partners, the forces' gather back to packed order) ask
+/// for what they will read a few items ahead ([`prefetch`]). Below it
+/// what they read stays in cache and the hints only cost: the list's update
+/// (its check and the rod fill) at 1,800 cells took 10 % longer with them.
+/// At 25,000 cells they took 15 % off that update's median on one thread,
+/// and at 10⁵ cells 8 % off the kernel's (BENCHMARKS.md, "Session 13").
+pub const PREFETCH_MIN_CELLS: usize = 16_384;
+
+/// Ask the processor to fetch `x` (both cache lines when it straddles two)
+/// into cache ahead of its use. A hint: it reads nothing, cannot fault, and
+/// no result depends on it. Elsewhere than on x86-64 it does nothing.
+#[inline(always)]
+pub fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        let p = (x as *const T).cast::<i8>();
+        // SAFETY: a prefetch is a hint that accesses no memory; both
+        // addresses lie inside `x`.
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(p);
+            _mm_prefetch::<_MM_HINT_T0>(p.add(std::mem::size_of::<T>().max(1) - 1));
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
 /// `rods[k] = Rod::new(..)` of cell `cell(k)` of `state`, bit for bit, with
 /// the axes' sines and cosines computed a batch at a time in vector lanes
-/// ([`crate::trig::sin_cos_slice`]).
+/// ([`crate::trig::sin_cos_slice`]). With `ahead`, the cells' values are
+/// fetched ahead of their use ([`prefetch`], for large colonies read out of
+/// order).
 #[inline]
-pub fn fill_rods(rods: &mut [Rod], cell: impl Fn(usize) -> usize, state: &CellState, width: f64) {
+pub fn fill_rods(
+    rods: &mut [Rod],
+    cell: impl Fn(usize) -> usize,
+    state: &CellState,
+    width: f64,
+    ahead: bool,
+) {
     const BATCH: usize = 256;
+    /// Cells ahead whose angle is fetched.
+    const AHEAD: usize = 16;
     let (mut theta, mut sin, mut cos) = ([0.0; BATCH], [0.0; BATCH], [0.0; BATCH]);
     for (b, rods) in rods.chunks_mut(BATCH).enumerate() {
         let m = rods.len();
         for (j, theta) in theta[..m].iter_mut().enumerate() {
-            *theta = state.theta[cell(b * BATCH + j)];
+            let i = cell(b * BATCH + j);
+            if ahead {
+                // The position and length are read after this batch's sines.
+                prefetch(&state.pos[i]);
+                prefetch(&state.len[i]);
+                if j + AHEAD < m {
+                    prefetch(&state.theta[cell(b * BATCH + j + AHEAD)]);
+                }
+            }
+            *theta = state.theta[i];
         }
         crate::trig::sin_cos_slice(&theta[..m], &mut sin[..m], &mut cos[..m]);
         for (j, rod) in rods.iter_mut().enumerate() {
@@ -425,7 +474,13 @@ impl NeighbourGrid {
             cursor[c] += 1;
             self.source[k] = i as u32;
         }
-        fill_rods(&mut self.rods, |k| self.source[k] as usize, state, width);
+        fill_rods(
+            &mut self.rods,
+            |k| self.source[k] as usize,
+            state,
+            width,
+            n >= PREFETCH_MIN_CELLS,
+        );
         for (k, rod) in self.rods.iter().enumerate() {
             self.cx[k] = rod.c.x;
             self.cy[k] = rod.c.y;
@@ -593,20 +648,22 @@ mod tests {
         }
         // In a scrambled order, over more than one of its batches.
         let order: Vec<usize> = (0..state.len()).map(|k| (k * 617) % state.len()).collect();
-        let mut rods = vec![Rod::default(); order.len()];
-        fill_rods(&mut rods, |k| order[k], &state, 1.0);
-        for (rod, &i) in rods.iter().zip(&order) {
-            let want = Rod::new(state.pos[i], state.theta[i], state.len[i], 1.0);
-            assert_eq!(
-                (rod.c, rod.u.x.to_bits(), rod.u.y.to_bits(), rod.h, rod.l),
-                (
-                    want.c,
-                    want.u.x.to_bits(),
-                    want.u.y.to_bits(),
-                    want.h,
-                    want.l
-                )
-            );
+        for ahead in [false, true] {
+            let mut rods = vec![Rod::default(); order.len()];
+            fill_rods(&mut rods, |k| order[k], &state, 1.0, ahead);
+            for (rod, &i) in rods.iter().zip(&order) {
+                let want = Rod::new(state.pos[i], state.theta[i], state.len[i], 1.0);
+                assert_eq!(
+                    (rod.c, rod.u.x.to_bits(), rod.u.y.to_bits(), rod.h, rod.l),
+                    (
+                        want.c,
+                        want.u.x.to_bits(),
+                        want.u.y.to_bits(),
+                        want.h,
+                        want.l
+                    )
+                );
+            }
         }
     }
 
