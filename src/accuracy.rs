@@ -218,26 +218,6 @@ fn read_cells(path: &Path) -> Result<HashMap<u64, (f64, f64, f64)>, RunError> {
     Ok(out)
 }
 
-/// Sums of `timing.csv`'s `force_evaluations` and `rejected_steps`.
-fn timing_sums(path: &Path) -> (u64, u64) {
-    let Ok(mut r) = csv::Reader::from_path(path) else {
-        return (0, 0);
-    };
-    let Ok(h) = r.headers().cloned() else {
-        return (0, 0);
-    };
-    let col = |c: &str| h.iter().position(|x| x == c);
-    let (Some(ce), Some(cr)) = (col("force_evaluations"), col("rejected_steps")) else {
-        return (0, 0);
-    };
-    let (mut e, mut j) = (0, 0);
-    for rec in r.records().flatten() {
-        e += rec[ce].parse::<u64>().unwrap_or(0);
-        j += rec[cr].parse::<u64>().unwrap_or(0);
-    }
-    (e, j)
-}
-
 fn last_observables(path: &Path) -> BTreeMap<String, f64> {
     let mut out = BTreeMap::new();
     let Ok(mut r) = csv::Reader::from_path(path) else {
@@ -302,9 +282,10 @@ fn run_one(
     };
     // Wall time and steps from the frames the run wrote (up to the failure,
     // for one that failed), whether it ran now or in an earlier comparison.
-    let (wall, steps, _) = timing_progress(dir).unwrap_or((0.0, 0, 0.0));
+    let timing = read_timing(dir).unwrap_or_default();
+    let (wall, steps) = (timing.wall, timing.steps);
     let wall = Duration::from_secs_f64(if wall.is_finite() { wall.max(0.0) } else { 0.0 });
-    let (evaluations, rejected) = timing_sums(&dir.join("timing.csv"));
+    let (evaluations, rejected) = (timing.evaluations, timing.rejected);
     let cells = match (&failure, last_snapshot(dir)) {
         (None, Some(p)) => read_cells(&p)?,
         _ => HashMap::new(),
@@ -328,21 +309,44 @@ fn run_one(
     })
 }
 
-/// How far the run in `dir` got, from its `timing.csv`: wall seconds of the
-/// stepping loop (the sum over frames), steps and the last frame's `t/T`.
-fn timing_progress(dir: &Path) -> Option<(f64, u64, f64)> {
+/// How far a run got and what it cost, from its `timing.csv`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Timing {
+    /// Wall seconds of the stepping loop (the sum over frames).
+    wall: f64,
+    /// Steps to the last frame.
+    steps: u64,
+    /// The last frame's `t/T`.
+    t: f64,
+    /// Force evaluations and rejected steps, summed over frames (0 where
+    /// the file has no such column).
+    evaluations: u64,
+    rejected: u64,
+}
+
+/// The run in `dir`'s [`Timing`], read in one pass over its `timing.csv`;
+/// `None` without the file, a frame, or a readable wall, step or time.
+fn read_timing(dir: &Path) -> Option<Timing> {
     let mut r = csv::Reader::from_path(dir.join("timing.csv")).ok()?;
     let h = r.headers().ok()?.clone();
     let col = |c: &str| h.iter().position(|x| x == c);
     let (ct, cw, cs) = (col("t_over_T")?, col("wall_s")?, col("step")?);
-    let (mut wall, mut last) = (0.0, None);
+    let (ce, cr) = (col("force_evaluations"), col("rejected_steps"));
+    let count = |rec: &csv::StringRecord, c: Option<usize>| {
+        c.and_then(|c| rec[c].parse::<u64>().ok()).unwrap_or(0)
+    };
+    let mut out = Timing::default();
+    let mut frames = 0;
     for rec in r.records() {
         let rec = rec.ok()?;
-        wall += rec[cw].parse::<f64>().ok()?;
-        last = Some((rec[ct].parse::<f64>().ok()?, rec[cs].parse::<u64>().ok()?));
+        out.wall += rec[cw].parse::<f64>().ok()?;
+        out.t = rec[ct].parse::<f64>().ok()?;
+        out.steps = rec[cs].parse::<u64>().ok()?;
+        out.evaluations += count(&rec, ce);
+        out.rejected += count(&rec, cr);
+        frames += 1;
     }
-    let (t, steps) = last?;
-    Some((wall, steps, t))
+    (frames > 0).then_some(out)
 }
 
 /// Whether `dir` holds a completed run of the scenario whose resolved
@@ -367,8 +371,8 @@ pub fn is_completed_run(dir: &Path, resolved: &str, until_time: f64) -> bool {
     // or was interrupted ends earlier. Frames are written with full
     // precision, so a relative slack of 1e-9 only absorbs rounding.
     strip(&earlier) == strip(resolved)
-        && timing_progress(dir).is_some_and(|(wall, _, t)| {
-            wall.is_finite() && wall >= 0.0 && t >= until_time * (1.0 - 1e-9)
+        && read_timing(dir).is_some_and(|t| {
+            t.wall.is_finite() && t.wall >= 0.0 && t.t >= until_time * (1.0 - 1e-9)
         })
         && last_snapshot(dir).is_some()
         && !last_observables(&dir.join("observables.csv")).is_empty()
