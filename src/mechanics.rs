@@ -643,22 +643,16 @@ impl ContactForces {
             .zip(self.torque.chunks_mut(PASS_CHUNK))
             .zip(rank.chunks(PASS_CHUNK));
         crate::parallel::map_items(pool_for(pool, n), items, |((force, torque), rank)| {
-            if ahead {
-                for (j, ((f, t), &k)) in force
-                    .iter_mut()
-                    .zip(torque.iter_mut())
-                    .zip(rank)
-                    .enumerate()
-                {
-                    if let Some(&a) = rank.get(j + AHEAD_CELLS) {
-                        prefetch(&sorted[a as usize]);
-                    }
-                    (*f, *t) = sorted[k as usize];
+            for (j, ((f, t), &k)) in force
+                .iter_mut()
+                .zip(torque.iter_mut())
+                .zip(rank)
+                .enumerate()
+            {
+                if ahead && let Some(&a) = rank.get(j + AHEAD_CELLS) {
+                    prefetch(&sorted[a as usize]);
                 }
-            } else {
-                for ((f, t), &k) in force.iter_mut().zip(torque.iter_mut()).zip(rank) {
-                    (*f, *t) = sorted[k as usize];
-                }
+                (*f, *t) = sorted[k as usize];
             }
         });
     }
