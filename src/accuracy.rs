@@ -111,6 +111,11 @@ pub fn default_ladder(dt0: f64) -> Vec<Rung> {
         dt: Some(dt0),
         tolerance: Some(t),
     }));
+    out.extend([3e-2, 1e-2, 1e-3].iter().map(|&t| Rung {
+        method: "adaptive-rkc1".into(),
+        dt: Some(dt0),
+        tolerance: Some(t),
+    }));
     out.extend(fixed("backward-euler", &[400.0, 1600.0]));
     out.extend([1e-2, 1e-3].iter().map(|&t| Rung {
         method: "adaptive-backward-euler".into(),

@@ -577,6 +577,30 @@ fn chebyshev(s: usize, w0: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     (t, t1, t2)
 }
 
+/// First-order RKC's damping (that of Verwer, Hundsdorfer & Sommeijer's RKC1).
+const RKC1_DAMPING: f64 = 0.05;
+
+/// The order of an RKC step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum RkcOrder {
+    /// Damped Chebyshev, first order: the stability interval is about
+    /// 1.93 s² ([`rkc1_stability_interval`]), so about 0.58× the stages of
+    /// second order for the same step.
+    First,
+    /// RKC2 (the default): about 0.653 s².
+    #[default]
+    Second,
+}
+
+/// Length of the real stability interval of `s`-stage first-order RKC with
+/// damping 0.05: `β(s) = (1 + w0) T'_s(w0) / T_s(w0)` (≈ 1.93 s²).
+pub fn rkc1_stability_interval(s: usize) -> f64 {
+    let s = s.max(1);
+    let w0 = 1.0 + RKC1_DAMPING / (s * s) as f64;
+    let (t, t1, _) = chebyshev(s, w0);
+    (1.0 + w0) * t1[s] / t[s]
+}
+
 /// Length of the real stability interval of `s`-stage RKC2 with damping
 /// ε = 2/13: `β(s) = (w0 + 1) T''_s(w0) / T'_s(w0)` (≈ 0.653 s² for large `s`).
 pub fn rkc_stability_interval(s: usize) -> f64 {
@@ -723,18 +747,39 @@ impl RkcStages {
         h: f64,
         s: usize,
     ) -> Result<f64, StepError> {
-        let s = s.max(2);
+        self.advance_order(state, dynamics, h, s, RkcOrder::Second)
+    }
+
+    /// One step as [`Self::advance`] of the given order: first-order RKC
+    /// (damped Chebyshev, `s ≥ 1`, [`rkc1_stability_interval`]) takes the
+    /// same recursion with `b_j = 1 / T_j(w0)`, `w1 = T_s(w0) / T'_s(w0)`,
+    /// no `Y0` and no `F0` terms after the first stage.
+    pub fn advance_order(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        h: f64,
+        s: usize,
+        order: RkcOrder,
+    ) -> Result<f64, StepError> {
+        let first = order == RkcOrder::First;
+        let s = if first { s.max(1) } else { s.max(2) };
         let friction = dynamics.physics.friction;
-        let w0 = 1.0 + RKC_DAMPING / (s * s) as f64;
+        let damping = if first { RKC1_DAMPING } else { RKC_DAMPING };
+        let w0 = 1.0 + damping / (s * s) as f64;
         let (t, t1, t2) = chebyshev(s, w0);
-        let w1 = t1[s] / t2[s];
-        let b: Vec<f64> = (0..=s)
-            .map(|j| {
-                let j = j.max(2);
-                t2[j] / (t1[j] * t1[j])
-            })
-            .collect();
-        let a = |j: usize| 1.0 - b[j] * t[j];
+        let (w1, b): (f64, Vec<f64>) = if first {
+            (t[s] / t1[s], t.iter().map(|&tj| 1.0 / tj).collect())
+        } else {
+            let b = (0..=s)
+                .map(|j| {
+                    let j = j.max(2);
+                    t2[j] / (t1[j] * t1[j])
+                })
+                .collect();
+            (t1[s] / t2[s], b)
+        };
+        let a = |j: usize| if first { 0.0 } else { 1.0 - b[j] * t[j] };
         let RkcStages {
             y0,
             f0,
@@ -788,7 +833,7 @@ impl RkcStages {
             let mu_t = 2.0 * b[j] * w1 / b[j - 1];
             let gamma_t = -a(j - 1) * mu_t;
             let forces = dynamics.forces_at(prev)?;
-            let c0 = 1.0 - mu - nu;
+            let c0 = if first { 0.0 } else { 1.0 - mu - nu };
             // Cell by cell, in fixed chunks on the pool: the same
             // arithmetic for any number of threads. The stage's slopes are
             // taken from its forces on the way (as `slopes_on` would), and
@@ -860,6 +905,21 @@ impl Rkc {
         let target = 1.1 * dt * rho;
         let mut s = ((target / 0.653).sqrt().ceil() as usize).clamp(2, 10_000);
         while s < 10_000 && rkc_stability_interval(s) < target {
+            s += 1;
+        }
+        s
+    }
+
+    /// [`Self::stages_for`] for a step of `order`: first order needs
+    /// `β1(s) ≈ 1.93 s²` ([`rkc1_stability_interval`]) to cover `1.1 dt ρ`,
+    /// and at least 1 stage.
+    pub fn stages_for_order(dt: f64, rho: f64, order: RkcOrder) -> usize {
+        if order == RkcOrder::Second {
+            return Self::stages_for(dt, rho);
+        }
+        let target = 1.1 * dt * rho;
+        let mut s = ((target / 1.93).sqrt().floor() as usize).clamp(1, 10_000);
+        while s < 10_000 && rkc1_stability_interval(s) < target {
             s += 1;
         }
         s
@@ -1091,6 +1151,12 @@ pub enum ErrorNorm {
 /// the spectral radius, so the iteration needs ~2.9× fewer stages
 /// (BENCHMARKS.md).
 ///
+/// With first-order stages ([`AdaptiveRkc::with_order`], `adaptive-rkc1`)
+/// the stages are damped Chebyshev (damping 0.05, `β1(s) ≈ 1.93 s²`, about
+/// 0.58× the stages for the same step), the error is measured against the
+/// trapezoidal rule, `est = (y_n − y_{n+1}) + h/2 (F_n + F_{n+1})`, and the
+/// controller's exponents are a first-order method's (`1/2` for `1/3`).
+///
 /// Contacts make the right-hand side non-smooth: two touching rods that
 /// pass through parallel swap the end of closest approach, so the torque
 /// jumps, and such pairs sit pinned at parallel while every evaluation
@@ -1112,6 +1178,8 @@ pub struct AdaptiveRkc {
     pub estimate: SpectralEstimate,
     /// How the cells' errors are reduced to one.
     pub norm: ErrorNorm,
+    /// First- or second-order stages.
+    pub order: RkcOrder,
     /// The spectral radius the stage count uses (safety factor included).
     pub rho: f64,
     /// Stages of the last accepted step.
@@ -1149,6 +1217,7 @@ impl AdaptiveRkc {
             max_move,
             estimate: SpectralEstimate::default(),
             norm: ErrorNorm::default(),
+            order: RkcOrder::default(),
             rho: 0.0,
             last_stages: 0,
             last_error: 0.0,
@@ -1171,6 +1240,12 @@ impl AdaptiveRkc {
     /// The same with the cells' errors reduced by `norm`.
     pub fn with_norm(mut self, norm: ErrorNorm) -> Self {
         self.norm = norm;
+        self
+    }
+
+    /// The same with stages of `order`.
+    pub fn with_order(mut self, order: RkcOrder) -> Self {
+        self.order = order;
         self
     }
 
@@ -1197,7 +1272,10 @@ impl AdaptiveRkc {
 
 impl Stepper for AdaptiveRkc {
     fn name(&self) -> &'static str {
-        "adaptive-rkc"
+        match self.order {
+            RkcOrder::First => "adaptive-rkc1",
+            RkcOrder::Second => "adaptive-rkc",
+        }
     }
 
     fn lands_on_events(&self) -> bool {
@@ -1230,10 +1308,10 @@ impl Stepper for AdaptiveRkc {
                     self.dt_min, self.tolerance
                 )));
             }
-            let s = Rkc::stages_for(h, self.rho);
+            let s = Rkc::stages_for_order(h, self.rho, self.order);
             let trial = self
                 .stages
-                .advance(state, dynamics, h, s)
+                .advance_order(state, dynamics, h, s, self.order)
                 .and_then(|max_move| {
                     let pool = dynamics.pool;
                     let forces = dynamics.forces_at(state)?;
@@ -1252,9 +1330,12 @@ impl Stepper for AdaptiveRkc {
             let mut error: f64 = 0.0;
             let mut sum_sq = 0.0;
             self.est.clear();
+            let first = self.order == RkcOrder::First;
+            // First order: against the trapezoidal rule, (y_n − y_{n+1}) + h/2 (F_n + F_{n+1}).
+            let (ca, cb) = if first { (1.0, 0.5) } else { (0.8, 0.4) };
             for (i, (&(v0, w0), &(v1, w1))) in f0.iter().zip(&self.f1).enumerate() {
-                let er = 0.8 * (y0.pos[i] - state.pos[i]) + 0.4 * h * (v0 + v1);
-                let et = 0.8 * (y0.theta[i] - state.theta[i]) + 0.4 * h * (w0 + w1);
+                let er = ca * (y0.pos[i] - state.pos[i]) + cb * h * (v0 + v1);
+                let et = ca * (y0.theta[i] - state.theta[i]) + cb * h * (w0 + w1);
                 self.est.push((er, et));
                 let e = er.length() + 0.5 * et.abs() * y0.len[i];
                 sum_sq += e * e;
@@ -1271,11 +1352,15 @@ impl Stepper for AdaptiveRkc {
             if finite && err <= 1.0 && max_move <= self.max_move {
                 let mut factor = 10.0;
                 if err > 0.0 {
-                    factor = match self.previous {
-                        Some((h_old, err_old)) if err_old > 0.0 => {
+                    factor = match (self.previous, first) {
+                        (Some((h_old, err_old)), false) if err_old > 0.0 => {
                             0.8 * h * err_old.cbrt() / (h_old * err.powf(2.0 / 3.0))
                         }
-                        _ => 0.8 / err.cbrt(),
+                        (Some((h_old, err_old)), true) if err_old > 0.0 => {
+                            0.8 * h * err_old.sqrt() / (h_old * err)
+                        }
+                        (_, false) => 0.8 / err.cbrt(),
+                        (_, true) => 0.8 / err.sqrt(),
                     }
                     .min(10.0);
                 }
@@ -1309,7 +1394,7 @@ impl Stepper for AdaptiveRkc {
             self.dt = if !finite {
                 h * 0.1
             } else if err > 1.0 {
-                h * (0.8 / err.cbrt()).max(0.1)
+                h * (0.8 / if first { err.sqrt() } else { err.cbrt() }).max(0.1)
             } else {
                 h * 0.5
             };
@@ -1566,6 +1651,121 @@ mod tests {
         }
     }
 
+    #[test]
+    fn rkc1_stability_interval_is_about_1_93_s_squared() {
+        // s = 1 is forward Euler, damped: (1 + w0) / w0 with w0 = 1.05.
+        assert!((rkc1_stability_interval(1) - 2.05 / 1.05).abs() < 1e-12);
+        for s in [5, 10, 28, 100] {
+            let ratio = rkc1_stability_interval(s) / (s * s) as f64;
+            assert!((1.9..1.94).contains(&ratio), "s = {s}: β1/s² = {ratio}");
+        }
+        for target in [0.5, 1.0, 1.9, 2.2, 5.0, 7.7, 10.0, 100.0, 511.0, 5000.0] {
+            let s = Rkc::stages_for_order(1.0, target / 1.1, RkcOrder::First);
+            assert!(
+                rkc1_stability_interval(s) >= target,
+                "target {target}: s = {s}"
+            );
+            if s > 1 {
+                assert!(
+                    rkc1_stability_interval(s - 1) < target,
+                    "target {target}: s = {s}"
+                );
+            }
+            // About 0.58× the stages of second order, whose count is unchanged.
+            let s2 = Rkc::stages_for_order(1.0, target / 1.1, RkcOrder::Second);
+            assert_eq!(s2, Rkc::stages_for(1.0, target / 1.1));
+            assert!(s <= s2, "target {target}: {s} > {s2}");
+        }
+    }
+
+    /// Fixed-step first-order RKC with `stages` stages, or the fewest that
+    /// are stable when `None`.
+    struct Rkc1Fixed {
+        dt: f64,
+        stages: Option<usize>,
+        inner: RkcStages,
+    }
+
+    impl Stepper for Rkc1Fixed {
+        fn name(&self) -> &'static str {
+            "rkc1-fixed"
+        }
+
+        fn step(
+            &mut self,
+            state: &mut CellState,
+            dynamics: &mut Dynamics<'_>,
+            _max_dt: f64,
+        ) -> Result<StepReport, StepError> {
+            let rho = dynamics.stiffness_bound(state)?;
+            let s = self
+                .stages
+                .unwrap_or_else(|| Rkc::stages_for_order(self.dt, rho, RkcOrder::First));
+            let friction = dynamics.physics.friction;
+            self.inner
+                .start(state, dynamics.forces, friction, dynamics.pool);
+            let max_move =
+                self.inner
+                    .advance_order(state, dynamics, self.dt, s, RkcOrder::First)?;
+            Ok(StepReport {
+                dt: self.dt,
+                evaluations: dynamics.evaluations,
+                rejected: 0,
+                max_move,
+                forces_at_end: false,
+            })
+        }
+    }
+
+    #[test]
+    fn first_order_rkc_is_first_order_and_stable_far_past_euler() {
+        let t_end = 0.02;
+        let reference = relax(&mut Heun::new(1e-5), 1e-5, t_end);
+        let rkc1 = |dt: f64, stages: Option<usize>| {
+            let mut m = Rkc1Fixed {
+                dt,
+                stages,
+                inner: RkcStages::default(),
+            };
+            rms(&reference, &relax(&mut m, dt, t_end))
+        };
+        for stages in [Some(1), Some(4), Some(9)] {
+            let e = [1e-3, 5e-4, 2.5e-4].map(|dt| rkc1(dt, stages));
+            let euler = rms(
+                &reference,
+                &relax(&mut ForwardEuler { dt: 1e-3 }, 1e-3, t_end),
+            );
+            // The error constant is Euler's or smaller (1/2 − 1/6 for many stages).
+            assert!(
+                e[0] <= 1.01 * euler,
+                "{stages:?}: {e:?} against Euler's {euler}"
+            );
+            for k in 0..2 {
+                let r = e[k] / e[k + 1];
+                assert!((1.6..2.4).contains(&r), "{stages:?}: ratio {r} ({e:?})");
+            }
+        }
+        // Forward Euler blows up at 40× the step; first-order RKC, with the
+        // stages its stability interval asks for, stays within its error.
+        // Forward Euler is unstable at a step of 0.1 here (its error ends
+        // at several d); first-order RKC, with the stages its stability
+        // interval asks for, stays close to the converged solution.
+        let (dt, t_end) = (0.1, 2.0);
+        let fine = relax(&mut Heun::new(1e-4), 1e-4, t_end);
+        let euler = rms(&fine, &relax(&mut ForwardEuler { dt }, dt, t_end));
+        let mut m = Rkc1Fixed {
+            dt,
+            stages: None,
+            inner: RkcStages::default(),
+        };
+        let e = rms(&fine, &relax(&mut m, dt, t_end));
+        assert!(
+            euler > 1.0,
+            "Euler at {dt} should be unstable here: error {euler}"
+        );
+        assert!(e < 0.02, "first-order RKC at {dt}: error {e}");
+    }
+
     /// Eigenvalues of the symmetric matrix `a` (Jacobi rotations).
     #[allow(clippy::needless_range_loop)]
     fn symmetric_eigenvalues(mut a: Vec<Vec<f64>>) -> Vec<f64> {
@@ -1776,6 +1976,34 @@ mod tests {
             "errors {errors:?} against a move of {moved}"
         );
         assert!(errors[3] < 1e-4 * moved, "errors {errors:?}");
+    }
+
+    #[test]
+    fn adaptive_rkc1_converges_as_the_tolerance_shrinks() {
+        let t_end = 0.02;
+        let reference = relax(&mut Heun::new(1e-5), 1e-5, t_end);
+        let moved = rms(&reference, &relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0));
+        let mut errors = Vec::new();
+        let mut costs = Vec::new();
+        for tol in [1e-4, 1e-5, 1e-6, 1e-7] {
+            let mut stepper = AdaptiveRkc::new(tol, 1e-4, 1e-12, 0.1).with_order(RkcOrder::First);
+            assert_eq!(stepper.name(), "adaptive-rkc1");
+            let (state, totals) = relax_adaptive(&mut stepper, t_end);
+            errors.push(rms(&reference, &state));
+            costs.push(totals.evaluations);
+        }
+        // A first-order method with a per-step tolerance: errors fall by
+        // about tol^(1/2) per decade (×3.2), and the cost rises.
+        for k in 0..3 {
+            let ratio = errors[k] / errors[k + 1];
+            assert!(ratio > 2.0, "tolerance step {k}: errors {errors:?}");
+            assert!(costs[k] < costs[k + 1], "costs {costs:?}");
+        }
+        assert!(
+            errors[0] < 0.1 * moved,
+            "errors {errors:?} against a move of {moved}"
+        );
+        assert!(errors[3] < 1e-3 * moved, "errors {errors:?}");
     }
 
     #[test]

@@ -187,6 +187,10 @@ enum Command {
         /// Tolerances of adaptive-rkc in d per step [default: 3e-2, 1e-2, 1e-3, 1e-5 (the default)].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         rkc_tolerance: Vec<f64>,
+        /// Tolerances of adaptive-rkc1 in d per step [default: 3e-2, 1e-2, 1e-3]
+        /// (only with --methods naming it).
+        #[arg(long, value_delimiter = ',', value_name = "TOLS")]
+        rkc1_tolerance: Vec<f64>,
         /// Steps of backward-euler [default: 400, 1600 × the scenario's] (only with
         /// --methods naming it).
         #[arg(long, value_delimiter = ',', value_name = "DTS")]
@@ -535,6 +539,7 @@ fn main() -> ExitCode {
             rkc_dt,
             adaptive_tolerance,
             rkc_tolerance,
+            rkc1_tolerance,
             implicit_dt,
             implicit_tolerance,
             rkc_error_norm,
@@ -557,6 +562,7 @@ fn main() -> ExitCode {
                 rkc_dt,
                 adaptive_tolerance,
                 rkc_tolerance,
+                rkc1_tolerance,
                 implicit_dt,
                 implicit_tolerance,
             ],

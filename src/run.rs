@@ -87,15 +87,31 @@ impl Overrides {
                     spectral_radius,
                     error_norm,
                 },
+                (
+                    StepperSpec::AdaptiveRkc1 {
+                        dt_min,
+                        spectral_radius,
+                        error_norm,
+                        ..
+                    },
+                    StepperSpec::AdaptiveRkc1 { tolerance, dt, .. },
+                ) => StepperSpec::AdaptiveRkc1 {
+                    tolerance,
+                    dt,
+                    dt_min,
+                    spectral_radius,
+                    error_norm,
+                },
                 (_, spec) => spec,
             };
         }
         if let Some(norm) = self.error_norm {
             match &mut s.stepper {
-                StepperSpec::AdaptiveRkc { error_norm, .. } => *error_norm = norm,
+                StepperSpec::AdaptiveRkc { error_norm, .. }
+                | StepperSpec::AdaptiveRkc1 { error_norm, .. } => *error_norm = norm,
                 other => {
                     return Err(InputError(format!(
-                        "--error-norm applies to adaptive-rkc only; the stepper is {}",
+                        "--error-norm applies to adaptive-rkc and adaptive-rkc1 only; the stepper is {}",
                         other.name()
                     )));
                 }

@@ -131,6 +131,33 @@ pub enum StepperSpec {
         #[serde(default)]
         error_norm: crate::integrate::ErrorNorm,
     },
+    /// First-order RKC (damped Chebyshev stages, damping 0.05) with the
+    /// same step-size control as `AdaptiveRkc`: its stability interval is
+    /// about 1.93 s² against RKC2's 0.653 s², so a step takes about 0.58×
+    /// the stages. Each step's local error is measured against the
+    /// trapezoidal rule, `(y_n − y_{n+1}) + h/2 (F_n + F_{n+1})`, at rod
+    /// points in `d`, and kept below `tolerance` per step (the controller's
+    /// exponents are those of a first-order method). Steps end exactly on
+    /// output frames and just past the next division.
+    AdaptiveRkc1 {
+        /// Largest local error per step, in `d` (default 1e-6, which meets
+        /// the exact two-rod law to 4.2 %; colonies tolerate far more:
+        /// "Choosing a stepper" in README.md).
+        #[serde(default = "default_tolerance")]
+        tolerance: f64,
+        /// First step size (default 0.005).
+        #[serde(default = "default_dt")]
+        dt: f64,
+        /// Smallest step before the run fails (default 1e-9).
+        #[serde(default = "default_dt_min")]
+        dt_min: f64,
+        /// As `AdaptiveRkc`'s.
+        #[serde(default)]
+        spectral_radius: crate::integrate::SpectralEstimate,
+        /// As `AdaptiveRkc`'s.
+        #[serde(default)]
+        error_norm: crate::integrate::ErrorNorm,
+    },
     /// Backward (implicit) Euler with a fixed step `dt`: each step solves
     /// the implicit equations by Newton's method with conjugate gradients
     /// (`crate::implicit`). Stable at any step, so `dt` is set by accuracy,
@@ -184,7 +211,7 @@ fn default_dt_min() -> f64 {
 
 impl StepperSpec {
     /// Names accepted by `--stepper`, with a line on each.
-    pub const NAMES: [(&'static str, &'static str); 7] = [
+    pub const NAMES: [(&'static str, &'static str); 8] = [
         ("euler", "forward Euler, fixed step (the paper's method)"),
         ("heun", "Heun / explicit trapezoidal RK2, fixed step"),
         (
@@ -198,6 +225,10 @@ impl StepperSpec {
         (
             "adaptive-rkc",
             "RKC2 with the SSV98 embedded error estimate, adaptive step and stages",
+        ),
+        (
+            "adaptive-rkc1",
+            "first-order RKC (damped Chebyshev) with an error estimate against the trapezoidal rule, adaptive step and stages",
         ),
         (
             "backward-euler",
@@ -223,6 +254,13 @@ impl StepperSpec {
             }),
             "adaptive-rkc" => Some(StepperSpec::AdaptiveRkc {
                 tolerance: tolerance.unwrap_or_else(default_rkc_tolerance),
+                dt,
+                dt_min: default_dt_min(),
+                spectral_radius: Default::default(),
+                error_norm: Default::default(),
+            }),
+            "adaptive-rkc1" => Some(StepperSpec::AdaptiveRkc1 {
+                tolerance: tolerance.unwrap_or_else(default_tolerance),
                 dt,
                 dt_min: default_dt_min(),
                 spectral_radius: Default::default(),
@@ -263,6 +301,18 @@ impl StepperSpec {
                     .with_estimate(spectral_radius)
                     .with_norm(error_norm),
             ),
+            StepperSpec::AdaptiveRkc1 {
+                tolerance,
+                dt,
+                dt_min,
+                spectral_radius,
+                error_norm,
+            } => Box::new(
+                AdaptiveRkc::new(tolerance, dt, dt_min, max_move)
+                    .with_estimate(spectral_radius)
+                    .with_norm(error_norm)
+                    .with_order(crate::integrate::RkcOrder::First),
+            ),
             StepperSpec::BackwardEuler { dt } => {
                 Box::new(BackwardEuler::new(None, dt, dt, max_move))
             }
@@ -282,6 +332,7 @@ impl StepperSpec {
             | StepperSpec::Rkc { dt }
             | StepperSpec::AdaptiveHeun { dt, .. }
             | StepperSpec::AdaptiveRkc { dt, .. }
+            | StepperSpec::AdaptiveRkc1 { dt, .. }
             | StepperSpec::BackwardEuler { dt }
             | StepperSpec::AdaptiveBackwardEuler { dt, .. } => dt,
         }
@@ -292,6 +343,7 @@ impl StepperSpec {
         match *self {
             StepperSpec::AdaptiveHeun { tolerance, .. }
             | StepperSpec::AdaptiveRkc { tolerance, .. }
+            | StepperSpec::AdaptiveRkc1 { tolerance, .. }
             | StepperSpec::AdaptiveBackwardEuler { tolerance, .. } => Some(tolerance),
             _ => None,
         }
@@ -305,6 +357,7 @@ impl StepperSpec {
             StepperSpec::Rkc { .. } => "rkc",
             StepperSpec::AdaptiveHeun { .. } => "adaptive-heun",
             StepperSpec::AdaptiveRkc { .. } => "adaptive-rkc",
+            StepperSpec::AdaptiveRkc1 { .. } => "adaptive-rkc1",
             StepperSpec::BackwardEuler { .. } => "backward-euler",
             StepperSpec::AdaptiveBackwardEuler { .. } => "adaptive-backward-euler",
         }
@@ -668,6 +721,12 @@ impl ScenarioSettings {
             dt_min,
         }
         | StepperSpec::AdaptiveRkc {
+            tolerance,
+            dt,
+            dt_min,
+            ..
+        }
+        | StepperSpec::AdaptiveRkc1 {
             tolerance,
             dt,
             dt_min,

@@ -89,6 +89,7 @@ fn stepper_ron(method: &str, dt: f64, tol: Option<f64>) -> String {
         "heun" => format!("Heun(dt: {dt})"),
         "rkc" => format!("Rkc(dt: {dt})"),
         "adaptive-rkc" => format!("AdaptiveRkc(tolerance: {}, dt: {dt})", tol.unwrap_or(1e-2)),
+        "adaptive-rkc1" => format!("AdaptiveRkc1(tolerance: {}, dt: {dt})", tol.unwrap_or(1e-2)),
         "backward-euler" => format!("BackwardEuler(dt: {dt})"),
         "adaptive-backward-euler" => format!(
             "AdaptiveBackwardEuler(tolerance: {}, dt: {dt})",

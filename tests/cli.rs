@@ -782,7 +782,14 @@ fn help_lists_every_option() {
     }
     assert!(text.contains("Exit codes"), "--help: {text}");
     // Every stepper is listed.
-    for name in ["euler", "heun", "rkc", "adaptive-heun", "adaptive-rkc"] {
+    for name in [
+        "euler",
+        "heun",
+        "rkc",
+        "adaptive-heun",
+        "adaptive-rkc",
+        "adaptive-rkc1",
+    ] {
         assert!(
             text.contains(name),
             "--help does not list the stepper {name}"
@@ -1501,7 +1508,7 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
     assert!(ron.contains("error_norm: Max"), "{ron}");
     assert!(ron.contains("tolerance: 0.01"), "{ron}");
     let o = run_smoke(&tmp.path().join("euler"), &["--error-norm", "max"]);
-    assert_input_error(&o, &["--error-norm", "adaptive-rkc only", "euler"]);
+    assert_input_error(&o, &["--error-norm", "adaptive-rkc1 only", "euler"]);
     let o = run_smoke(
         &tmp.path().join("bad"),
         &["--stepper", "adaptive-rkc", "--error-norm", "l2"],
@@ -1539,6 +1546,86 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
     assert!(dir.starts_with("adaptive-rkc-max_tol1e-2_seed"), "{dir}");
     let ron = read(&acc.join("runs").join(&dir).join("run.ron"));
     assert!(ron.contains("error_norm: Max"), "{ron}");
+}
+
+#[test]
+fn adaptive_rkc1_runs_from_the_command_line_a_file_and_a_comparison() {
+    let tmp = tempfile::tempdir().unwrap();
+    // From the command line, with the stepper's own name and fields.
+    let out = tmp.path().join("cli");
+    let o = run_smoke(&out, &["--stepper", "adaptive-rkc1", "--tolerance", "1e-2"]);
+    assert_success(&o, "--stepper adaptive-rkc1");
+    let ron = read(&out.join("run.ron"));
+    assert!(ron.contains("AdaptiveRkc1("), "{ron}");
+    assert!(ron.contains("tolerance: 0.01"), "{ron}");
+    let timing = Csv::read(&out.join("timing.csv"));
+    let steps: u64 = (0..timing.rows.len()).map(|r| timing.int(r, "steps")).sum();
+    assert!(steps > 0, "no steps taken");
+
+    // From a file: the command line's tolerance keeps the file's other fields.
+    let scenario = tmp.path().join("rkc1.ron");
+    std::fs::write(
+        &scenario,
+        read(&Path::new(ROOT).join("scenarios/smoke.ron")).replace(
+            "stepper: Euler(dt: 0.05)",
+            "stepper: AdaptiveRkc1(tolerance: 1e-3, error_norm: Max)",
+        ),
+    )
+    .unwrap();
+    let out = tmp.path().join("file");
+    let o = colony([
+        "--scenario".as_ref(),
+        scenario.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--tolerance".as_ref(),
+        "2e-3".as_ref(),
+        "-q".as_ref(),
+    ]);
+    assert_success(&o, "a file with AdaptiveRkc1");
+    let ron = read(&out.join("run.ron"));
+    assert!(ron.contains("AdaptiveRkc1("), "{ron}");
+    assert!(ron.contains("error_norm: Max"), "{ron}");
+    assert!(ron.contains("tolerance: 0.002"), "{ron}");
+    let o = colony([
+        "--scenario".as_ref(),
+        scenario.as_os_str(),
+        "--out".as_ref(),
+        tmp.path().join("bad").as_os_str(),
+        "--tolerance=-1".as_ref(),
+    ]);
+    assert_input_error(&o, &["stepper.tolerance"]);
+
+    // In a comparison, under its own name.
+    let acc = tmp.path().join("acc");
+    let o = accuracy_smoke(
+        &acc,
+        &[
+            "--until-time",
+            "0.3",
+            "--band-seeds",
+            "2",
+            "--methods",
+            "adaptive-rkc1",
+            "--rkc1-tolerance",
+            "1e-2",
+        ],
+    );
+    assert_success(&o, "accuracy with adaptive-rkc1");
+    let csv = Csv::read(&acc.join("accuracy.csv"));
+    let rows: Vec<&Vec<String>> = csv.rows.iter().filter(|r| r[0] == "ladder").collect();
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0][1], "adaptive-rkc1");
+    let names: Vec<String> = std::fs::read_dir(acc.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names
+            .iter()
+            .any(|n| n.starts_with("adaptive-rkc1_tol1e-2_seed")),
+        "{names:?}"
+    );
 }
 
 #[test]
