@@ -1955,55 +1955,33 @@ mod tests {
         let reference = relax(&mut Heun::new(1e-5), 1e-5, t_end);
         let moved = rms(&reference, &relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0));
         assert!(moved > 1e-2, "the cluster barely moved: {moved}");
-        let mut errors = Vec::new();
-        let mut costs = Vec::new();
-        for tol in [1e-4, 1e-5, 1e-6, 1e-7] {
-            let mut stepper = AdaptiveRkc::new(tol, 1e-4, 1e-12, 0.1);
-            let (state, totals) = relax_adaptive(&mut stepper, t_end);
-            errors.push(rms(&reference, &state));
-            costs.push(totals.evaluations);
-        }
         // Errors fall with the tolerance, by about tol^(2/3) per decade for
-        // a second-order method with a per-step tolerance (×4.6), and the
-        // cost rises.
-        for k in 0..3 {
-            let ratio = errors[k] / errors[k + 1];
-            assert!(ratio > 2.0, "tolerance step {k}: errors {errors:?}");
-            assert!(costs[k] < costs[k + 1], "costs {costs:?}");
+        // a second-order method with a per-step tolerance (×4.6) and
+        // tol^(1/2) for first order (×3.2), and the cost rises.
+        for (order, name, last) in [
+            (RkcOrder::Second, "adaptive-rkc", 1e-4),
+            (RkcOrder::First, "adaptive-rkc1", 1e-3),
+        ] {
+            let mut errors = Vec::new();
+            let mut costs = Vec::new();
+            for tol in [1e-4, 1e-5, 1e-6, 1e-7] {
+                let mut stepper = AdaptiveRkc::new(tol, 1e-4, 1e-12, 0.1).with_order(order);
+                assert_eq!(stepper.name(), name);
+                let (state, totals) = relax_adaptive(&mut stepper, t_end);
+                errors.push(rms(&reference, &state));
+                costs.push(totals.evaluations);
+            }
+            for k in 0..3 {
+                let ratio = errors[k] / errors[k + 1];
+                assert!(ratio > 2.0, "{name}, tolerance step {k}: errors {errors:?}");
+                assert!(costs[k] < costs[k + 1], "{name}: costs {costs:?}");
+            }
+            assert!(
+                errors[0] < 0.1 * moved,
+                "{name}: errors {errors:?} against a move of {moved}"
+            );
+            assert!(errors[3] < last * moved, "{name}: errors {errors:?}");
         }
-        assert!(
-            errors[0] < 0.1 * moved,
-            "errors {errors:?} against a move of {moved}"
-        );
-        assert!(errors[3] < 1e-4 * moved, "errors {errors:?}");
-    }
-
-    #[test]
-    fn adaptive_rkc1_converges_as_the_tolerance_shrinks() {
-        let t_end = 0.02;
-        let reference = relax(&mut Heun::new(1e-5), 1e-5, t_end);
-        let moved = rms(&reference, &relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0));
-        let mut errors = Vec::new();
-        let mut costs = Vec::new();
-        for tol in [1e-4, 1e-5, 1e-6, 1e-7] {
-            let mut stepper = AdaptiveRkc::new(tol, 1e-4, 1e-12, 0.1).with_order(RkcOrder::First);
-            assert_eq!(stepper.name(), "adaptive-rkc1");
-            let (state, totals) = relax_adaptive(&mut stepper, t_end);
-            errors.push(rms(&reference, &state));
-            costs.push(totals.evaluations);
-        }
-        // A first-order method with a per-step tolerance: errors fall by
-        // about tol^(1/2) per decade (×3.2), and the cost rises.
-        for k in 0..3 {
-            let ratio = errors[k] / errors[k + 1];
-            assert!(ratio > 2.0, "tolerance step {k}: errors {errors:?}");
-            assert!(costs[k] < costs[k + 1], "costs {costs:?}");
-        }
-        assert!(
-            errors[0] < 0.1 * moved,
-            "errors {errors:?} against a move of {moved}"
-        );
-        assert!(errors[3] < 1e-3 * moved, "errors {errors:?}");
     }
 
     #[test]

@@ -62,8 +62,9 @@ struct Cli {
     #[arg(long, value_name = "X")]
     dt: Option<f64>,
     /// Local error tolerance of an adaptive stepper, in d per step (default
-    /// 1e-6 for adaptive-heun, 1e-5 for adaptive-rkc, 1e-6 for
-    /// adaptive-backward-euler; 1e-2 is adaptive-rkc's fast setting for colonies).
+    /// 1e-6 for adaptive-heun, 1e-5 for adaptive-rkc, 1e-6 for adaptive-rkc1
+    /// and adaptive-backward-euler; 1e-2 is adaptive-rkc1's and adaptive-rkc's
+    /// fast setting for colonies).
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
     /// How adaptive-rkc reduces the cells' local errors to the one number
