@@ -455,6 +455,16 @@ impl Look {
     }
 }
 
+/// A wall time for a message: one decimal from 1 s, three below (a short
+/// run does not read "0.0 s").
+fn seconds(s: f64) -> String {
+    if s < 1.0 {
+        format!("{s:.3}")
+    } else {
+        format!("{s:.1}")
+    }
+}
+
 /// The stepper names `--stepper`, `--methods` and their lists accept: those
 /// of [`StepperSpec::NAMES`].
 fn stepper_names() -> clap::builder::PossibleValuesParser {
@@ -975,7 +985,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     if !cli.quiet {
         let secs = summary.wall.as_secs_f64();
         eprintln!(
-            "colony: {} at t/T = {:.4} with {} cells after {} steps in {:.1} s ({:.3e} cell-steps/s, {} threads); output in {}",
+            "colony: {} at t/T = {:.4} with {} cells after {} steps in {} s ({:.3e} cell-steps/s, {} threads); output in {}",
             if summary.interrupted {
                 "interrupted"
             } else {
@@ -984,7 +994,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
             summary.t_over_t,
             summary.cells,
             summary.steps,
-            secs,
+            seconds(secs),
             summary.cell_steps as f64 / secs.max(1e-9),
             threads,
             summary.out.display()
@@ -1068,11 +1078,11 @@ fn sweep(args: &SweepArgs, quiet: bool) -> Result<ExitCode, RunError> {
             }
             MemberOutcome::Complete(s) => {
                 say(format!(
-                    "{desc} done at t/T = {:.4} with {} cells after {} steps in {:.1} s; output in {}",
+                    "{desc} done at t/T = {:.4} with {} cells after {} steps in {} s; output in {}",
                     s.t_over_t,
                     s.cells,
                     s.steps,
-                    s.wall.as_secs_f64(),
+                    seconds(s.wall.as_secs_f64()),
                     s.out.display()
                 ));
                 Ok(ExitCode::SUCCESS)
