@@ -97,7 +97,7 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
         /// Steppers to time, comma-separated `name:dt` (names: euler, heun,
-        /// rkc, adaptive-heun, adaptive-rkc, backward-euler,
+        /// rkc, adaptive-heun, adaptive-rkc, adaptive-rkc1, backward-euler,
         /// adaptive-backward-euler; an adaptive method's dt is its first
         /// step, and `name:dt:tolerance` sets its tolerance).
         #[arg(long, value_delimiter = ',', default_value = "euler:0.005")]

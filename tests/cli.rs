@@ -1488,6 +1488,26 @@ fn accuracy_ensembles_compare_mean_observables_with_the_reference_ensemble() {
     assert_input_error(&o, &["--ladder-seeds", "--band-seeds"]);
 }
 
+/// The one ladder rung of the comparison in `acc`: its method in
+/// `accuracy.csv` and its run folder under `runs/` (the reference's, the
+/// check's and the band's left out).
+fn single_ladder_run(acc: &Path) -> (String, String) {
+    let csv = Csv::read(&acc.join("accuracy.csv"));
+    let rows: Vec<&Vec<String>> = csv.rows.iter().filter(|r| r[0] == "ladder").collect();
+    assert_eq!(rows.len(), 1, "{rows:?}");
+    let dirs: Vec<String> = std::fs::read_dir(acc.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| {
+            !["reference_", "check_", "band_"]
+                .iter()
+                .any(|p| n.starts_with(p))
+        })
+        .collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    (rows[0][1].clone(), dirs[0].clone())
+}
+
 #[test]
 fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
     let tmp = tempfile::tempdir().unwrap();
@@ -1534,15 +1554,8 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
         ],
     );
     assert_success(&o, "accuracy with --rkc-error-norm max");
-    let csv = Csv::read(&acc.join("accuracy.csv"));
-    let rows: Vec<&Vec<String>> = csv.rows.iter().filter(|r| r[0] == "ladder").collect();
-    assert_eq!(rows.len(), 1);
-    assert_eq!(rows[0][1], "adaptive-rkc-max");
-    let dir = std::fs::read_dir(acc.join("runs"))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .find(|n| n.starts_with("adaptive-rkc"))
-        .unwrap();
+    let (method, dir) = single_ladder_run(&acc);
+    assert_eq!(method, "adaptive-rkc-max");
     assert!(dir.starts_with("adaptive-rkc-max_tol1e-2_seed"), "{dir}");
     let ron = read(&acc.join("runs").join(&dir).join("run.ron"));
     assert!(ron.contains("error_norm: Max"), "{ron}");
@@ -1612,20 +1625,9 @@ fn adaptive_rkc1_runs_from_the_command_line_a_file_and_a_comparison() {
         ],
     );
     assert_success(&o, "accuracy with adaptive-rkc1");
-    let csv = Csv::read(&acc.join("accuracy.csv"));
-    let rows: Vec<&Vec<String>> = csv.rows.iter().filter(|r| r[0] == "ladder").collect();
-    assert_eq!(rows.len(), 1);
-    assert_eq!(rows[0][1], "adaptive-rkc1");
-    let names: Vec<String> = std::fs::read_dir(acc.join("runs"))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    assert!(
-        names
-            .iter()
-            .any(|n| n.starts_with("adaptive-rkc1_tol1e-2_seed")),
-        "{names:?}"
-    );
+    let (method, dir) = single_ladder_run(&acc);
+    assert_eq!(method, "adaptive-rkc1");
+    assert!(dir.starts_with("adaptive-rkc1_tol1e-2_seed"), "{dir}");
 }
 
 #[test]
