@@ -40,7 +40,7 @@
 //! divides at the step's end as of its exact division time
 //! ([`crate::growth::as_of_division`]).
 
-use crate::integrate::{Dynamics, StepError, StepReport, Stepper, motion};
+use crate::integrate::{Dynamics, StepError, StepReport, Stepper, motion, outline_move};
 use crate::mechanics::{ContactLaw, contact};
 use crate::neighbours::{CellState, Rod};
 use glam::DVec2;
@@ -127,7 +127,8 @@ pub struct BackwardEuler {
     pub dt: f64,
     /// Smallest step before failing.
     pub dt_min: f64,
-    /// Largest move of a rod point per step, in `d` (the guard's limit).
+    /// Largest move of a rod's outline per step
+    /// ([`crate::integrate::outline_move`]), in `d` (the guard's limit).
     pub max_move: f64,
     /// Newton stops when its correction moves rod points by less than this
     /// (root mean square over the cells, in `d`).
@@ -667,7 +668,7 @@ impl Stepper for BackwardEuler {
                 let dp = state.pos[i] - self.start.pos[i];
                 let dt = state.theta[i] - self.start.theta[i];
                 let l = self.start.len[i];
-                max_move = max_move.max(dp.length() + 0.5 * dt.abs() * l);
+                max_move = max_move.max(outline_move(dp.length(), dt, l, width));
                 let arm = arm(l);
                 // Backward Euler's local error, h²/2 q̈ with q̈ from the
                 // divided differences: h²/(h + h_prev) |q̇_{n+1} − q̇_n|.

@@ -149,6 +149,18 @@ pub fn motion(force: DVec2, torque: f64, len: f64, friction: f64) -> (DVec2, f64
     )
 }
 
+/// How far a rod's outline moves when its centre moves by `dr` and its
+/// axis turns by `dtheta`: `dr + |dθ| (l − d)/2`, the move of its axis
+/// segment's ends. A rod is its axis swept by a disk of diameter `d`, so no
+/// point of the outline moves further than the farthest axis point, and a
+/// disk-like rod (`l ≈ d`) that spins moves nothing. This is the move the
+/// step guard ([`crate::scenario::GuardSpec::max_displacement`]) and the
+/// adaptive steppers' move limit bound.
+#[inline(always)]
+pub fn outline_move(dr: f64, dtheta: f64, len: f64, width: f64) -> f64 {
+    dr + 0.5 * dtheta.abs() * (len - width).max(0.0)
+}
+
 /// The slopes `(dr/dt, dθ/dt)` of every cell of `state` under `forces`.
 pub fn slopes(
     state: &CellState,
@@ -211,7 +223,8 @@ pub struct StepReport {
     pub evaluations: u32,
     /// Rejected trial steps (adaptive methods).
     pub rejected: u32,
-    /// Largest move of any point of a rod in this step, `|Δr| + |Δθ| l/2`, in `d`.
+    /// Largest move of a rod's outline in this step, `|Δr| + |Δθ| (l − d)/2`
+    /// ([`outline_move`]), in `d`.
     pub max_move: f64,
     /// Whether the step's last force evaluation ([`Dynamics::forces_at`])
     /// was at its result, exactly as written back: then the next step
@@ -264,14 +277,14 @@ impl Default for ForwardEuler {
 }
 
 /// Advance `state` by `dt` along the rates given by `forces` (one Euler
-/// update); returns the largest move of a rod point, `|Δr| + |Δθ| l/2`.
+/// update); returns the largest move of a rod's outline ([`outline_move`]).
 pub fn euler_update(
     state: &mut CellState,
     dynamics: &Dynamics<'_>,
     forces: &ContactForces,
     dt: f64,
 ) -> f64 {
-    let friction = dynamics.physics.friction;
+    let (friction, width) = (dynamics.physics.friction, dynamics.physics.width);
     let n = state.len();
     let items = state.chunks_mut(PASS_CHUNK).zip(
         forces
@@ -283,7 +296,7 @@ pub fn euler_update(
     map_items(pool, items, |((pos, theta, len, rate), (f, t))| {
         on_widest(
             #[inline(always)]
-            || euler_cells(pos, theta, len, rate, f, t, dt, friction),
+            || euler_cells(pos, theta, len, rate, f, t, dt, friction, width),
         )
     })
     .into_iter()
@@ -303,12 +316,13 @@ fn euler_cells(
     t: &[f64],
     dt: f64,
     friction: f64,
+    width: f64,
 ) -> f64 {
     let n = pos.len();
     let (theta, len, rate, f, t) = (&mut theta[..n], &mut len[..n], &rate[..n], &f[..n], &t[..n]);
     largest_of(n, |i| {
         let (v, w) = motion(f[i], t[i], len[i], friction);
-        let moved = dt * (v.length() + 0.5 * w.abs() * len[i]);
+        let moved = dt * outline_move(v.length(), w, len[i], width);
         pos[i] += dt * v;
         theta[i] += dt * w;
         len[i] += dt * rate[i];
@@ -405,7 +419,7 @@ impl Stepper for Heun {
     ) -> Result<StepReport, StepError> {
         let dt = self.dt;
         let n = state.len();
-        let friction = dynamics.physics.friction;
+        let (friction, width) = (dynamics.physics.friction, dynamics.physics.width);
         slopes(state, dynamics.forces, friction, &mut self.slope);
         self.predicted.clone_from(state);
         let p = &mut self.predicted;
@@ -424,7 +438,7 @@ impl Stepper for Heun {
                 let (v, w) = (0.5 * (v1 + v2), 0.5 * (w1 + w2));
                 error = error
                     .max(0.5 * dt * ((v2 - v1).length() + 0.5 * (w2 - w1).abs() * state.len[i]));
-                max_move = max_move.max(dt * (v.length() + 0.5 * w.abs() * state.len[i]));
+                max_move = max_move.max(dt * outline_move(v.length(), w, state.len[i], width));
                 state.pos[i] += dt * v;
                 state.theta[i] += dt * w;
                 state.len[i] = predicted.len[i];
@@ -461,7 +475,8 @@ pub struct AdaptiveHeun {
     pub dt: f64,
     /// Smallest step before failing.
     pub dt_min: f64,
-    /// Largest move of a rod point per step, in `d` (the guard's limit).
+    /// Largest move of a rod's outline per step ([`outline_move`]), in `d`
+    /// (the guard's limit).
     pub max_move: f64,
     heun: Heun,
     start: CellState,
@@ -764,7 +779,7 @@ impl RkcStages {
     ) -> Result<f64, StepError> {
         let first = order == RkcOrder::First;
         let s = if first { s.max(1) } else { s.max(2) };
-        let friction = dynamics.physics.friction;
+        let (friction, width) = (dynamics.physics.friction, dynamics.physics.width);
         let damping = if first { RKC1_DAMPING } else { RKC_DAMPING };
         let w0 = 1.0 + damping / (s * s) as f64;
         let (t, t1, t2) = chebyshev(s, w0);
@@ -874,7 +889,7 @@ impl RkcStages {
                         theta[k] = last_theta[k];
                         // Growth is linear: exact, whatever the stages did with rounding.
                         len[k] = y0_len[k] + h * y0_rate[k];
-                        dr + 0.5 * dth * y0_len[k]
+                        outline_move(dr, dth, y0_len[k], width)
                     })
                 },
             )
@@ -1134,7 +1149,7 @@ pub enum ErrorNorm {
 /// retried smaller (`0.8 (tol/err)^⅓`, at least ×0.1); after an accepted
 /// step the next is sized by the SSV98 predictive controller
 /// (`h · 0.8 (h/h_old) (err_old/err)^⅓ / err^⅓`, at most ×10), and no
-/// longer than would move a rod point `0.8 max_move` if moves grow with the
+/// longer than would move a rod's outline `0.8 max_move` if moves grow with the
 /// step (in a colony it is mostly that guard, not the error, that bounds
 /// the steps which do not end on a division). Steps end on
 /// output frames and just past the next division (`max_dt`), and a step
@@ -1172,7 +1187,8 @@ pub struct AdaptiveRkc {
     pub dt: f64,
     /// Smallest step before failing.
     pub dt_min: f64,
-    /// Largest move of a rod point per step, in `d` (the guard's limit).
+    /// Largest move of a rod's outline per step ([`outline_move`]), in `d`
+    /// (the guard's limit).
     pub max_move: f64,
     /// How the spectral radius is bounded.
     pub estimate: SpectralEstimate,
@@ -1428,6 +1444,41 @@ mod tests {
     use bevy_ecs::entity::Entity;
     use rand::{RngExt, SeedableRng};
 
+    /// A step's move is its outline's: a turn moves a rod by the turn times
+    /// its axis half-length `(l − d)/2`, so a disk (`l = d`) that spins does
+    /// not move, and a centre's move counts in full.
+    #[test]
+    fn a_step_moves_a_rod_as_far_as_its_outline_moves() {
+        let (width, friction, dt) = (1.0, 1.0, 0.01);
+        let one = |len: f64, force: DVec2, torque: f64| {
+            let (mut pos, mut theta, mut len) = (vec![DVec2::ZERO], vec![0.0], vec![len]);
+            let moved = euler_cells(
+                &mut pos,
+                &mut theta,
+                &mut len,
+                &[0.0],
+                &[force],
+                &[torque],
+                dt,
+                friction,
+                width,
+            );
+            (moved, theta[0], pos[0])
+        };
+        // A spinning disk: it turns, but its outline stays where it was.
+        let (moved, turned, _) = one(1.0, DVec2::ZERO, 0.5);
+        assert!(turned > 0.0);
+        assert_eq!(moved, 0.0);
+        // A rod of l = 5 turning by dθ moves its axis ends by 2 dθ, not 2.5 dθ.
+        let (moved, turned, _) = one(5.0, DVec2::ZERO, 3.0);
+        assert!((moved - 2.0 * turned).abs() < 1e-15, "{moved} {turned}");
+        // A push moves the whole outline by the centre's move.
+        let (moved, _, at) = one(3.0, DVec2::new(0.3, 0.4), 0.0);
+        assert!((moved - at.length()).abs() < 1e-15 && moved > 0.0);
+        assert_eq!(outline_move(0.25, -0.5, 3.0, 1.0), 0.75);
+        assert_eq!(outline_move(0.25, 0.5, 0.8, 1.0), 0.25);
+    }
+
     /// The per-cell passes compiled for each vector width the machine has
     /// give the same bits as with two lanes: Euler's update and its largest
     /// move, and an RKC stage's combination.
@@ -1486,6 +1537,7 @@ mod tests {
                     &forces.force,
                     &forces.torque,
                     0.01,
+                    1.0,
                     1.0,
                 )
             });

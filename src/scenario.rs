@@ -372,8 +372,10 @@ pub struct GuardSpec {
     /// Largest overlap between two cells, in `d` (default 0.5; a run at the
     /// paper's step stays below 0.1 after pre-growth).
     pub max_overlap: f64,
-    /// Largest move of any point of a rod in one step, in `d` (default 0.1;
-    /// at the paper's step cells move ~1e-6 d per step).
+    /// Largest move of a rod's outline in one step, in `d`: its centre's
+    /// move plus its turn times `(l − d)/2` (a disk-like rod that spins
+    /// moves nothing; [`crate::integrate::outline_move`]). Default 0.1; at
+    /// the paper's step cells move ~1e-6 d per step.
     pub max_displacement: f64,
 }
 

@@ -12,8 +12,8 @@
 //! A probe restarts from that snapshot (`cells_from_file`) and runs one
 //! method for `--probe-steps` steps of a fixed `dt` (for the adaptive method
 //! a fixed time of `probe-steps × 0.005`). It is **unstable** when the step
-//! guard trips: a non-finite value, an overlap above 0.5 d, or a rod point
-//! moving more than 1 d in one step (looser than a normal run's 0.1 d, so
+//! guard trips: a non-finite value, an overlap above 0.5 d, or a rod's
+//! outline moving more than 1 d in one step (looser than a normal run's 0.1 d, so
 //! that only a breakdown counts, not a merely inaccurate step). Steps go up
 //! by factors of 2 from the low end of each method's range until the first
 //! unstable one; the largest stable step before it is reported.

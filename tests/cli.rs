@@ -839,15 +839,29 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
     let n: u64 = last.split(',').nth(3).unwrap().parse().unwrap();
     assert!(n >= SMOKE_STOP_CELLS, "rkc run stopped early: {last}");
     // Backward Euler at the same step is stable and completes too; at four
-    // times the step its moves break the guard, and it says that this is
-    // the guard's limit, not an instability.
+    // times the step, with the guard at half its default, its moves break
+    // the guard, and it says that this is the guard's limit, not an
+    // instability.
     let out = dir.path().join("implicit");
     let o = run_smoke(&out, &["--stepper", "backward-euler", "--dt", "0.5"]);
     assert_success(&o, "backward-euler at dt = 0.5");
-    let o = run_smoke(
-        &dir.path().join("implicit2"),
-        &["--stepper", "backward-euler", "--dt", "2"],
+    let tight = dir.path().join("tight_guard.ron");
+    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron")).replace(
+        "    plugins: [",
+        "    guard: (max_displacement: 0.05),\n    plugins: [",
     );
+    std::fs::write(&tight, text).unwrap();
+    let o = colony([
+        OsStr::new("--scenario"),
+        tight.as_os_str(),
+        OsStr::new("--out"),
+        dir.path().join("implicit2").as_os_str(),
+        OsStr::new("-q"),
+        OsStr::new("--stepper"),
+        OsStr::new("backward-euler"),
+        OsStr::new("--dt"),
+        OsStr::new("2"),
+    ]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(3), "stderr:\n{err}");
     assert!(
