@@ -59,6 +59,21 @@ fn run_smoke(out: &Path, extra: &[&str]) -> Output {
     colony(args)
 }
 
+/// `scenarios/smoke.ron` with the top-level `field` (`name: value`) added,
+/// written into `dir` and run into `dir/out` with `extra` options.
+fn run_smoke_with(field: &str, dir: &Path, extra: &[&str]) -> Output {
+    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron"))
+        .replace("    plugins: [", &format!("    {field},\n    plugins: ["));
+    let path = dir.join("smoke_with.ron");
+    std::fs::write(&path, text).unwrap();
+    let mut args: Vec<&OsStr> = vec!["--scenario".as_ref(), path.as_os_str(), "--out".as_ref()];
+    let out = dir.join("out");
+    args.push(out.as_os_str());
+    args.push("-q".as_ref());
+    args.extend(extra.iter().map(OsStr::new));
+    colony(args)
+}
+
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
 }
@@ -845,23 +860,13 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
     let out = dir.path().join("implicit");
     let o = run_smoke(&out, &["--stepper", "backward-euler", "--dt", "0.5"]);
     assert_success(&o, "backward-euler at dt = 0.5");
-    let tight = dir.path().join("tight_guard.ron");
-    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron")).replace(
-        "    plugins: [",
-        "    guard: (max_displacement: 0.05),\n    plugins: [",
+    let tight = dir.path().join("tight_guard");
+    std::fs::create_dir(&tight).unwrap();
+    let o = run_smoke_with(
+        "guard: (max_displacement: 0.05)",
+        &tight,
+        &["--stepper", "backward-euler", "--dt", "2"],
     );
-    std::fs::write(&tight, text).unwrap();
-    let o = colony([
-        OsStr::new("--scenario"),
-        tight.as_os_str(),
-        OsStr::new("--out"),
-        dir.path().join("implicit2").as_os_str(),
-        OsStr::new("-q"),
-        OsStr::new("--stepper"),
-        OsStr::new("backward-euler"),
-        OsStr::new("--dt"),
-        OsStr::new("2"),
-    ]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(3), "stderr:\n{err}");
     assert!(
@@ -1072,19 +1077,7 @@ fn progress_to_a_pipe_is_plain_lines_without_escape_codes() {
 /// `scenarios/smoke.ron` with `measurements` set to `spec`, run into a temp dir.
 fn run_smoke_measuring(spec: &str) -> (Output, tempfile::TempDir) {
     let tmp = tempfile::tempdir().unwrap();
-    let text = read(&Path::new(ROOT).join("scenarios/smoke.ron")).replace(
-        "    plugins: [",
-        &format!("    measurements: {spec},\n    plugins: ["),
-    );
-    let path = tmp.path().join("measuring.ron");
-    std::fs::write(&path, text).unwrap();
-    let o = colony([
-        OsStr::new("--scenario"),
-        path.as_os_str(),
-        OsStr::new("--out"),
-        tmp.path().join("out").as_os_str(),
-        OsStr::new("-q"),
-    ]);
+    let o = run_smoke_with(&format!("measurements: {spec}"), tmp.path(), &[]);
     (o, tmp)
 }
 
@@ -1178,7 +1171,7 @@ fn a_scenario_measures_only_what_it_lists() {
 #[test]
 fn bad_measurement_settings_are_refused() {
     let (o, tmp) = run_smoke_measuring("(periphry: ())");
-    let path = tmp.path().join("measuring.ron").display().to_string();
+    let path = tmp.path().join("smoke_with.ron").display().to_string();
     assert_input_error(&o, &[&format!("{path}:11:20:"), "periphry"]);
     let (o, _tmp) = run_smoke_measuring("(tracer_depth: ())");
     assert_input_error(&o, &["measurements.tracer_depth", "passive"]);
