@@ -11,7 +11,10 @@
 //!   the first snapshot with at least that many cells. A run grown at the
 //!   paper's rate gives the paper's contact density at every size.
 //!
-//! Each colony is then stepped with the real parameters and each stepper.
+//! Each colony is then stepped with the real parameters and each stepper,
+//! a run's snapshot under a run's default step guard (so an adaptive
+//! stepper's steps are cut by the move limit as in the run), a colony
+//! grown here under an opened one.
 //! After the timed steps, the bare force kernel (only the contact loop over
 //! the neighbour list's packed pairs) is timed on the same data, so the
 //! table shows what the rest of the step costs on top of it.
@@ -54,7 +57,23 @@ pub enum Colony {
     Snapshot(std::path::PathBuf),
 }
 
+/// The step guard of a colony grown here: fast growth piles cells onto
+/// each other (overlaps up to d, fast separating moves), which is not a
+/// numerical instability, so the guard is opened.
+const OPEN_GUARD: &str = "(max_overlap: 2.0, max_displacement: 5.0)";
+
 impl Colony {
+    /// The step guard its timed steps run under: a run's snapshot keeps a
+    /// run's default guard, so that the adaptive steppers' move limit cuts
+    /// their steps as it does in the run; a colony grown here, fast, has
+    /// it opened ([`OPEN_GUARD`]).
+    fn guard(&self) -> &'static str {
+        match self {
+            Colony::Saved(_) => OPEN_GUARD,
+            Colony::Snapshot(_) => "()",
+        }
+    }
+
     fn plugin(&self) -> String {
         match self {
             Colony::Saved(cells) => {
@@ -138,7 +157,7 @@ pub fn colonies_from(
 /// 10 d apart, read as `cells_from_file` reads them (populations matched by
 /// name to the benchmark's A and B).
 pub fn tiled(path: &std::path::Path, copies: usize) -> Result<Colony, RunError> {
-    let s = load(&scenario_text(1e4, "Euler(dt: 0.005)", ""))?;
+    let s = load(&scenario_text(1e4, "Euler(dt: 0.005)", "", OPEN_GUARD))?;
     let populations = s.settings.population_table();
     let ctx = ScenarioContext {
         physics: &s.settings.physics,
@@ -214,15 +233,13 @@ pub struct BenchRow {
     pub mean_dt: f64,
 }
 
-fn scenario_text(division_time: f64, stepper: &str, extra: &str) -> String {
+fn scenario_text(division_time: f64, stepper: &str, extra: &str, guard: &str) -> String {
     format!(
         r#"(
             populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 10)],
             physics: (division_time: {division_time}),
             stepper: {stepper},
-            // Fast growth piles cells onto each other (overlaps up to d, fast
-            // separating moves): not a numerical instability, so the guard is opened.
-            guard: (max_overlap: 2.0, max_displacement: 5.0),
+            guard: {guard},
             stop: (cells: None, time: 1e9),
             output: (frame_interval: 1e9, snapshot_interval: None),
             plugins: [{extra}],
@@ -262,6 +279,7 @@ pub fn grow_colonies(
         FAST_DIVISION_TIME,
         GROWTH_STEPPER,
         "droplet()",
+        OPEN_GUARD,
     ))?;
     let mut app = build_app(&mut s, threads)?;
     let world = app.world_mut();
@@ -298,7 +316,12 @@ pub fn time_steps(
     min_steps: u64,
     min_seconds: f64,
 ) -> Result<BenchRow, RunError> {
-    let text = scenario_text(1e4, &crate::scenario::to_ron(stepper), &colony.plugin());
+    let text = scenario_text(
+        1e4,
+        &crate::scenario::to_ron(stepper),
+        &colony.plugin(),
+        colony.guard(),
+    );
     let mut s = load(&text)?;
     let mut app = build_app(&mut s, threads)?;
     let world = app.world_mut();

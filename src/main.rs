@@ -108,6 +108,8 @@ enum Command {
         /// `colony --scenario scenarios/droplet.ron --stepper adaptive-rkc`,
         /// for the paper's contact density at every size; `--stepper rkc
         /// --dt 0.8` is faster but stops on the step guard near 3,000 cells).
+        /// They are stepped under a run's default step guard, as in a run
+        /// (grown colonies under one opened to 5 d).
         #[arg(long, value_name = "RUN_DIR")]
         from: Option<PathBuf>,
         /// With --from: reach sizes beyond the run's largest snapshot with

@@ -1953,8 +1953,34 @@ fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
     assert!(row[col("cells")].parse::<usize>().unwrap() >= 20);
     let kernel: f64 = row[col("kernel_s")].parse().unwrap();
     let ratio: f64 = row[col("full_over_kernel")].parse().unwrap();
-    // A full step does the kernel's work and more.
-    assert!(kernel > 0.0 && ratio > 1.0, "{text}");
+    // Both are timed and reported. (That a full step costs more than the
+    // kernel is a timing, not a test: on 20 cells, with other tests
+    // running, the ratio has come out below 1.)
+    assert!(kernel > 0.0 && ratio.is_finite() && ratio > 0.0, "{text}");
+    // A run's colony is stepped under a run's guard: RKC at dt = 5 moves
+    // its cells by more than 0.1 d a step, which would stop the run, and
+    // stops the benchmark too (a grown colony's guard is opened to 5 d).
+    let o = colony([
+        "bench".as_ref(),
+        "--from".as_ref(),
+        out.as_os_str(),
+        "--cells".as_ref(),
+        "20".as_ref(),
+        "--threads".as_ref(),
+        "1".as_ref(),
+        "--min-steps".as_ref(),
+        "3".as_ref(),
+        "--min-seconds".as_ref(),
+        "0".as_ref(),
+        "--steppers".as_ref(),
+        "rkc:5".as_ref(),
+    ] as [&OsStr; 13]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("guard.max_displacement = 0.1 d"),
+        "{}",
+        stderr(&o)
+    );
     // A size beyond every snapshot is refused, naming the largest.
     let o = colony([
         "bench".as_ref(),
