@@ -1931,19 +1931,23 @@ fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
     assert_success(&run_smoke(&out, &[]), "smoke run");
     let snaps: Vec<_> = std::fs::read_dir(out.join("snapshots")).unwrap().collect();
     assert!(!snaps.is_empty());
-    let o = colony([
-        "bench".as_ref(),
-        "--from".as_ref(),
-        out.as_os_str(),
-        "--cells".as_ref(),
-        "20".as_ref(),
-        "--threads".as_ref(),
-        "1".as_ref(),
-        "--min-steps".as_ref(),
-        "3".as_ref(),
-        "--min-seconds".as_ref(),
-        "0".as_ref(),
-    ] as [&OsStr; 11]);
+    // `colony bench --from <the run> <extra>`.
+    let bench_from = |extra: &[&str]| {
+        let mut args: Vec<&OsStr> = vec!["bench".as_ref(), "--from".as_ref(), out.as_os_str()];
+        args.extend(extra.iter().map(OsStr::new));
+        colony(args)
+    };
+    let quick = [
+        "--cells",
+        "20",
+        "--threads",
+        "1",
+        "--min-steps",
+        "3",
+        "--min-seconds",
+        "0",
+    ];
+    let o = bench_from(&quick);
     assert_success(&o, "colony bench --from");
     let text = String::from_utf8(o.stdout).unwrap();
     let mut lines = text.lines();
@@ -1960,21 +1964,7 @@ fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
     // A run's colony is stepped under a run's guard: RKC at dt = 5 moves
     // its cells by more than 0.1 d a step, which would stop the run, and
     // stops the benchmark too (a grown colony's guard is opened to 5 d).
-    let o = colony([
-        "bench".as_ref(),
-        "--from".as_ref(),
-        out.as_os_str(),
-        "--cells".as_ref(),
-        "20".as_ref(),
-        "--threads".as_ref(),
-        "1".as_ref(),
-        "--min-steps".as_ref(),
-        "3".as_ref(),
-        "--min-seconds".as_ref(),
-        "0".as_ref(),
-        "--steppers".as_ref(),
-        "rkc:5".as_ref(),
-    ] as [&OsStr; 13]);
+    let o = bench_from(&[&quick[..], &["--steppers", "rkc:5"]].concat());
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("guard.max_displacement = 0.1 d"),
@@ -1982,29 +1972,20 @@ fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
         stderr(&o)
     );
     // A size beyond every snapshot is refused, naming the largest.
-    let o = colony([
-        "bench".as_ref(),
-        "--from".as_ref(),
-        out.as_os_str(),
-        "--cells".as_ref(),
-        "100000".as_ref(),
-    ] as [&OsStr; 5]);
+    let o = bench_from(&["--cells", "100000"]);
     assert_input_error(&o, &["no snapshot", "the largest has", "--tile"]);
     // --tile reaches it with copies of the largest snapshot.
-    let o = colony([
-        "bench".as_ref(),
-        "--from".as_ref(),
-        out.as_os_str(),
-        "--tile".as_ref(),
-        "--cells".as_ref(),
-        "100".as_ref(),
-        "--min-steps".as_ref(),
-        "2".as_ref(),
-        "--min-seconds".as_ref(),
-        "0".as_ref(),
-        "--threads".as_ref(),
-        "1".as_ref(),
-    ] as [&OsStr; 12]);
+    let o = bench_from(&[
+        "--tile",
+        "--cells",
+        "100",
+        "--min-steps",
+        "2",
+        "--min-seconds",
+        "0",
+        "--threads",
+        "1",
+    ]);
     assert_success(&o, "colony bench --from --tile");
     assert!(stderr(&o).contains("copies of the"), "{}", stderr(&o));
     let text = String::from_utf8(o.stdout).unwrap();
