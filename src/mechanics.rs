@@ -991,6 +991,55 @@ mod tests {
     }
 
     #[test]
+    fn kernel_forces_are_the_sum_of_every_pairs_contact() {
+        // The batched, chunked kernel against the scalar law summed over
+        // every pair of a dense cluster, found by brute force.
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(12);
+        let mut state = CellState::default();
+        for _ in 0..400 {
+            let p = DVec2::new(rng.random_range(0.0..25.0), rng.random_range(0.0..25.0));
+            let (theta, len) = (rng.random_range(0.0..6.3), rng.random_range(1.0..7.0));
+            state.push(Entity::PLACEHOLDER, p, theta, len, 0.0, 0);
+        }
+        let rods: Vec<Rod> = (0..state.len())
+            .map(|i| Rod::new(state.pos[i], state.theta[i], state.len[i], 1.0))
+            .collect();
+        let (mut force, mut torque) = (vec![DVec2::ZERO; rods.len()], vec![0.0; rods.len()]);
+        let mut pairs = 0;
+        for i in 0..rods.len() {
+            for j in i + 1..rods.len() {
+                if let Some(c) = contact(&rods[i], &rods[j], &law()) {
+                    force[i] += c.force;
+                    force[j] -= c.force;
+                    torque[i] += (c.point - rods[i].c).perp_dot(c.force);
+                    torque[j] += (c.other_point - rods[j].c).perp_dot(-c.force);
+                    pairs += 1;
+                }
+            }
+        }
+        assert!(pairs > 1000, "only {pairs} contacts");
+        let mut grid = NeighbourGrid::default();
+        grid.rebuild(&state, 1.0).unwrap();
+        let pool = crate::parallel::Team::new(2);
+        for pool in [None, Some(&pool)] {
+            let mut kernel = ContactForces::default();
+            kernel.compute(&grid, &law(), pool);
+            for i in 0..rods.len() {
+                let scale = 1e-12 * (1.0 + force[i].length() + torque[i].abs());
+                assert!(
+                    (kernel.force[i] - force[i]).length() < scale
+                        && (kernel.torque[i] - torque[i]).abs() < scale,
+                    "cell {i}: {} {} against {} {}",
+                    kernel.force[i],
+                    kernel.torque[i],
+                    force[i],
+                    torque[i]
+                );
+            }
+        }
+    }
+
+    #[test]
     fn parallel_kernel_is_bit_identical_to_serial() {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
         let mut state = CellState::default();
