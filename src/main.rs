@@ -172,7 +172,7 @@ enum Command {
         #[arg(long, value_name = "X")]
         reference_dt: Option<f64>,
         /// Methods of the ladder, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
+        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc,adaptive-rkc1",
               value_parser = stepper_names())]
         methods: Vec<String>,
         /// Steps of euler [default: 1, 2, 4, 8 × the scenario's].
@@ -190,8 +190,7 @@ enum Command {
         /// Tolerances of adaptive-rkc in d per step [default: 3e-2, 1e-2, 1e-3, 1e-5 (the default)].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         rkc_tolerance: Vec<f64>,
-        /// Tolerances of adaptive-rkc1 in d per step [default: 3e-2, 1e-2, 1e-3]
-        /// (only with --methods naming it).
+        /// Tolerances of adaptive-rkc1 in d per step [default: 3e-2, 1e-2, 1e-3].
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         rkc1_tolerance: Vec<f64>,
         /// Steps of backward-euler [default: 400, 1600 × the scenario's] (only with

@@ -1346,6 +1346,8 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
             "1e-4",
             "--rkc-tolerance",
             "1e-2",
+            "--rkc1-tolerance",
+            "1e-2",
             "-q",
         ],
     );
@@ -1396,6 +1398,10 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
     acc.int(k, "rejected_steps");
     assert!(acc.int(k, "force_evaluations") > 2 * acc.int(k, "steps"));
     assert!(acc.float(k, "position_rms").is_finite());
+    // adaptive-rkc1, the recommended stepper, is in the default ladder.
+    let k = row("ladder", "adaptive-rkc1", "0.05");
+    assert_eq!(acc.float(k, "tolerance"), 1e-2);
+    assert!(acc.float(k, "position_rms").is_finite());
     // Observables and their errors for the scenario's default measurements.
     acc.col("radial_order_error");
     acc.col("heterozygosity_balanced_error");
@@ -1411,7 +1417,11 @@ fn accuracy_compares_every_method_with_a_checked_reference() {
         "accuracy_radial_order",
         "accuracy_heterozygosity_balanced",
     ] {
-        assert_chart(&out, stem, &["euler", "rkc", "adaptive-rkc"]);
+        assert_chart(
+            &out,
+            stem,
+            &["euler", "rkc", "adaptive-rkc", "adaptive-rkc1"],
+        );
     }
 }
 
