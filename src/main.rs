@@ -228,7 +228,7 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "100,400")]
         sizes: Vec<usize>,
         /// Methods, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc",
+        #[arg(long, value_delimiter = ',', default_value = "euler,heun,rkc,adaptive-heun,adaptive-rkc,adaptive-rkc1",
               value_parser = stepper_names())]
         methods: Vec<String>,
         /// Steps of each probe.
