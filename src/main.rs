@@ -52,7 +52,9 @@ struct Cli {
     /// stable far past Euler's step), adaptive-heun (Heun with an embedded Euler error estimate,
     /// step-size control and rejection), adaptive-rkc (RKC with the SSV98 embedded error
     /// estimate, step-size control and rejection, stages from the spectral radius),
-    /// backward-euler (implicit Euler solved by Newton's method with conjugate
+    /// adaptive-rkc1 (the same with first-order, damped Chebyshev stages and an
+    /// error estimate against the trapezoidal rule; with --tolerance 1e-2 the
+    /// fastest setting for the paper's colonies), backward-euler (implicit Euler solved by Newton's method with conjugate
     /// gradients, fixed step, stable at any step) or adaptive-backward-euler (the
     /// same with a local error estimate, step-size control and rejection).
     #[arg(long, value_name = "NAME", value_parser = stepper_names())]

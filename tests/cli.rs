@@ -796,18 +796,12 @@ fn help_lists_every_option() {
         assert!(text.contains(opt), "--help does not mention {opt}:\n{text}");
     }
     assert!(text.contains("Exit codes"), "--help: {text}");
-    // Every stepper is listed.
-    for name in [
-        "euler",
-        "heun",
-        "rkc",
-        "adaptive-heun",
-        "adaptive-rkc",
-        "adaptive-rkc1",
-    ] {
+    // Every stepper is listed, and described: `NAME (what it is` in the
+    // --stepper text, not only among clap's possible values.
+    for (name, _) in colony::scenario::StepperSpec::NAMES {
         assert!(
-            text.contains(name),
-            "--help does not list the stepper {name}"
+            text.contains(&format!("{name} (")),
+            "--help does not describe the stepper {name}:\n{text}"
         );
     }
 }
