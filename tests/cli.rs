@@ -797,10 +797,12 @@ fn help_lists_every_option() {
     }
     assert!(text.contains("Exit codes"), "--help: {text}");
     // Every stepper is listed, and described: `NAME (what it is` in the
-    // --stepper text, not only among clap's possible values.
+    // --stepper text, not only among clap's possible values (wherever clap
+    // breaks the lines).
+    let words = text.split_whitespace().collect::<Vec<_>>().join(" ");
     for (name, _) in colony::scenario::StepperSpec::NAMES {
         assert!(
-            text.contains(&format!("{name} (")),
+            words.contains(&format!("{name} (")),
             "--help does not describe the stepper {name}:\n{text}"
         );
     }
