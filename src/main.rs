@@ -70,9 +70,10 @@ struct Cli {
     /// fast setting for colonies).
     #[arg(long, value_name = "X")]
     tolerance: Option<f64>,
-    /// How adaptive-rkc reduces the cells' local errors to the one number
-    /// it holds below the tolerance: rms (root mean square over the cells,
-    /// the default) or max (the largest: every cell's error is bounded).
+    /// How adaptive-rkc and adaptive-rkc1 reduce the cells' local errors to
+    /// the one number they hold below the tolerance: rms (root mean square
+    /// over the cells, the default) or max (the largest: every cell's error
+    /// is bounded).
     #[arg(long, value_name = "NORM", value_parser = ["rms", "max"])]
     error_norm: Option<String>,
     /// Print nothing but errors.
