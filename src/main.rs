@@ -46,18 +46,8 @@ struct Cli {
     /// Stop at this time in units of the division time T (replaces the file's stop condition).
     #[arg(long, value_name = "T", allow_negative_numbers = true)]
     until_time: Option<f64>,
-    /// Time-stepping method, replacing the file's: euler (forward Euler, fixed step,
-    /// the paper's method), heun (explicit trapezoidal RK2, fixed step), rkc
-    /// (Runge-Kutta-Chebyshev, stabilized explicit, fixed step, stable far past Euler's
-    /// step), adaptive-heun (Heun with an embedded Euler error estimate, step-size
-    /// control and rejection), adaptive-rkc (RKC with the SSV98 embedded error
-    /// estimate, step-size control and rejection, stages from the spectral radius),
-    /// adaptive-rkc1 (the same with first-order, damped Chebyshev stages and an error
-    /// estimate against the trapezoidal rule; with --tolerance 1e-2 the fastest setting
-    /// for the paper's colonies), backward-euler (implicit Euler solved by Newton's
-    /// method with conjugate gradients, fixed step, stable at any step) or
-    /// adaptive-backward-euler (the same with a local error estimate, step-size control
-    /// and rejection).
+    /// Time-stepping method, replacing the file's (which to use: README.md,
+    /// "Choosing a stepper").
     #[arg(long, value_name = "NAME", value_parser = stepper_names())]
     stepper: Option<String>,
     /// Step size in time units (the paper's is 0.005; the first step of an
@@ -471,9 +461,11 @@ fn seconds(s: f64) -> String {
 }
 
 /// The stepper names `--stepper`, `--methods` and their lists accept: those
-/// of [`StepperSpec::NAMES`].
+/// of [`StepperSpec::NAMES`], each with its line, which `--help` shows.
 fn stepper_names() -> clap::builder::PossibleValuesParser {
-    clap::builder::PossibleValuesParser::new(StepperSpec::NAMES.map(|(name, _)| name))
+    clap::builder::PossibleValuesParser::new(
+        StepperSpec::NAMES.map(|(name, line)| clap::builder::PossibleValue::new(name).help(line)),
+    )
 }
 
 /// Buffers of 1 MiB or more are mapped from the system, and handed back to

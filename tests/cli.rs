@@ -796,13 +796,11 @@ fn help_lists_every_option() {
         assert!(text.contains(opt), "--help does not mention {opt}:\n{text}");
     }
     assert!(text.contains("Exit codes"), "--help: {text}");
-    // Every stepper is listed, and described: `NAME (what it is` in the
-    // --stepper text, not only among clap's possible values (wherever clap
-    // breaks the lines).
+    // Every stepper is listed with its line (wherever clap breaks the lines).
     let words = text.split_whitespace().collect::<Vec<_>>().join(" ");
-    for (name, _) in colony::scenario::StepperSpec::NAMES {
+    for (name, line) in colony::scenario::StepperSpec::NAMES {
         assert!(
-            words.contains(&format!("{name} (")),
+            words.contains(&format!("- {name}: {line}")),
             "--help does not describe the stepper {name}:\n{text}"
         );
     }
