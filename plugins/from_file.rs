@@ -27,10 +27,13 @@ pub struct CellsFromFile {
     pub path: String,
     /// Keep the file's `id` and `parent` columns when present (default true).
     pub keep_ids: bool,
-    /// Largest overlap between two cells of the file, in `d` (default 0.1):
-    /// a run's own snapshots overlap by ~1e-3 d; deeper overlaps mean a
-    /// broken input.
-    pub max_overlap: f64,
+    /// Largest overlap between two cells of the file, in `d` (default: the
+    /// scenario's `guard.max_overlap`, 0.5 unless set, which no state a run
+    /// writes exceeds). A run's own snapshots overlap by up to ~0.2 d at
+    /// 25,000 cells (the droplet, forward Euler at the paper's step);
+    /// deeper overlaps than the guard allows mean a broken input, or one
+    /// the run's first step would refuse.
+    pub max_overlap: Option<f64>,
     #[serde(skip)]
     cells: Vec<CellSpec>,
 }
@@ -40,7 +43,7 @@ impl Default for CellsFromFile {
         Self {
             path: String::new(),
             keep_ids: true,
-            max_overlap: 0.1,
+            max_overlap: None,
             cells: Vec::new(),
         }
     }
@@ -191,10 +194,10 @@ impl ScenarioPlugin for CellsFromFile {
         if self.path.is_empty() {
             return Err("path must name a snapshot CSV file".into());
         }
-        if !(self.max_overlap.is_finite() && self.max_overlap >= 0.0) {
+        let max_overlap = *self.max_overlap.get_or_insert(ctx.guard.max_overlap);
+        if !(max_overlap.is_finite() && max_overlap >= 0.0) {
             return Err(format!(
-                "max_overlap must be a finite number ≥ 0 (got {})",
-                self.max_overlap
+                "max_overlap must be a finite number ≥ 0 (got {max_overlap})"
             ));
         }
         let path = ctx.base_dir.join(&self.path);
@@ -203,14 +206,13 @@ impl ScenarioPlugin for CellsFromFile {
             .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
         self.path = path.display().to_string();
         self.cells = read_snapshot(&path, ctx, self.keep_ids)?;
-        if let Some((i, j, h)) = deepest_overlap(&self.cells, ctx, self.max_overlap) {
+        if let Some((i, j, h)) = deepest_overlap(&self.cells, ctx, max_overlap) {
             // Data rows start on line 2.
             return Err(format!(
-                "{}: the cells on lines {} and {} overlap by {h:.3} d, more than max_overlap = {} d",
+                "{}: the cells on lines {} and {} overlap by {h:.3} d, more than max_overlap = {max_overlap} d (default: the scenario's guard.max_overlap)",
                 self.path,
                 i + 2,
                 j + 2,
-                self.max_overlap
             ));
         }
         Ok(())

@@ -164,6 +164,7 @@ pub fn tiled(path: &std::path::Path, copies: usize) -> Result<Colony, RunError> 
         populations: &populations,
         seed: s.settings.seed,
         base_dir: std::path::Path::new("."),
+        guard: &s.settings.guard,
     };
     let cells = crate::plugins::from_file::read_snapshot(path, &ctx, false)
         .map_err(|e| RunError::Input(format!("bench --tile: {e}")))?;

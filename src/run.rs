@@ -278,6 +278,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
         populations: &populations,
         seed: s.seed,
         base_dir: &scenario.base_dir,
+        guard: &s.guard,
     };
     // Which plugin placed each cell, to report overlaps between plugins.
     let mut placed_by: std::collections::HashMap<Entity, usize> = Default::default();

@@ -553,6 +553,9 @@ pub struct ScenarioContext<'a> {
     pub seed: u64,
     /// Folder of the scenario file: relative paths in plugin settings start here.
     pub base_dir: &'a Path,
+    /// The run's per-step limits: a plugin that reads cells from elsewhere
+    /// can hold them to the overlap the run itself allows.
+    pub guard: &'a GuardSpec,
 }
 
 /// A scenario plugin: settings read from the scenario file, cells placed
@@ -914,6 +917,7 @@ impl Scenario {
             populations: &populations,
             seed: self.settings.seed,
             base_dir: &self.base_dir,
+            guard: &self.settings.guard,
         };
         for (i, entry) in self.plugins.iter_mut().enumerate() {
             entry.plugin.resolve(&ctx).map_err(|e| {

@@ -776,6 +776,59 @@ fn cells_from_file_accepts_a_good_file() {
     );
 }
 
+/// `csv` read by `cells_from_file` (written to a temp file) in a scenario
+/// with `extra` fields and the plugin's own `settings`: the resolved
+/// scenario's error, if any.
+fn resolve_file(csv: &str, extra: &str, settings: &str) -> Result<(), String> {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("cells.csv"), csv).unwrap();
+    std::fs::write(
+        tmp.path().join("s.ron"),
+        format!(
+            r#"(populations: [(name: "A", aspect_ratio: 2)], {extra} plugins: [cells_from_file(path: "cells.csv"{settings})])"#
+        ),
+    )
+    .unwrap();
+    let mut s =
+        Scenario::load(&tmp.path().join("s.ron"), &colony::plugins::registry()).map_err(|e| e.0)?;
+    s.resolve().map_err(|e| e.0)
+}
+
+#[test]
+fn cells_from_file_takes_overlaps_up_to_the_runs_guard() {
+    // Two disks (l = d) whose centres are `gap` apart overlap by 1 − gap.
+    let pair =
+        |gap: f64| format!("{HEADER}\n1099511627777,,A,0,0,0,1,\n2199023255553,,A,{gap},0,0,1,\n");
+    // A 25,000-cell droplet at the paper's step overlaps by ~0.18 d: a
+    // restart from its snapshot needs no setting.
+    resolve_file(&pair(0.82), "", "").expect("an overlap of 0.18 d is under the default guard");
+    // Deeper than the guard's 0.5 d: refused, naming the limit and its source.
+    let m = resolve_file(&pair(0.4), "", "").unwrap_err();
+    assert!(m.contains("lines 2 and 3 overlap by 0.600 d"), "{m}");
+    assert!(
+        m.contains("max_overlap = 0.5 d (default: the scenario's guard.max_overlap)"),
+        "{m}"
+    );
+    // The limit follows the scenario's guard…
+    let m = resolve_file(&pair(0.82), "guard: (max_overlap: 0.1),", "").unwrap_err();
+    assert!(m.contains("more than max_overlap = 0.1 d"), "{m}");
+    resolve_file(&pair(0.4), "guard: (max_overlap: 0.7),", "").expect("under a 0.7 d guard");
+    // …unless the plugin sets its own.
+    resolve_file(
+        &pair(0.82),
+        "guard: (max_overlap: 0.1),",
+        ", max_overlap: 0.2",
+    )
+    .expect("under the plugin's own 0.2 d");
+    let m = resolve_file(&pair(0.82), "", ", max_overlap: 0.1").unwrap_err();
+    assert!(m.contains("more than max_overlap = 0.1 d"), "{m}");
+    let m = resolve_file(&pair(0.82), "", ", max_overlap: -1").unwrap_err();
+    assert!(
+        m.contains("max_overlap must be a finite number ≥ 0 (got -1)"),
+        "{m}"
+    );
+}
+
 #[test]
 fn cells_from_file_refuses_bad_files() {
     // Missing column: named, with what the file has.
