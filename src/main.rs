@@ -982,7 +982,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     if !cli.quiet {
         let secs = summary.wall.as_secs_f64();
         eprintln!(
-            "colony: {} at t/T = {:.4} with {} cells after {} steps in {} s ({:.3e} cell-steps/s, {} threads); output in {}",
+            "colony: {} at t/T = {:.4} with {} cells after {} steps in {} s ({:.3e} cell-steps/s, {} thread{}); output in {}",
             if summary.interrupted {
                 "interrupted"
             } else {
@@ -994,6 +994,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
             seconds(secs),
             summary.cell_steps as f64 / secs.max(1e-9),
             threads,
+            if threads == 1 { "" } else { "s" },
             summary.out.display()
         );
     }
