@@ -28,11 +28,11 @@ pub struct CellsFromFile {
     /// Keep the file's `id` and `parent` columns when present (default true).
     pub keep_ids: bool,
     /// Largest overlap between two cells of the file, in `d` (default: the
-    /// scenario's `guard.max_overlap`, 0.5 unless set, which no state a run
-    /// writes exceeds). A run's own snapshots overlap by up to ~0.2 d at
-    /// 25,000 cells (the droplet, forward Euler at the paper's step);
-    /// deeper overlaps than the guard allows mean a broken input, or one
-    /// the run's first step would refuse.
+    /// scenario's `guard.max_overlap`, 0.5 unless set; a run never writes a
+    /// state past its own guard). A run's own snapshots overlap by up to
+    /// ~0.2 d at 25,000 cells (the droplet, forward Euler at the paper's
+    /// step); overlaps deeper than the guard allows mean a broken input,
+    /// or one the run's first step would refuse.
     pub max_overlap: Option<f64>,
     #[serde(skip)]
     cells: Vec<CellSpec>,
@@ -194,6 +194,7 @@ impl ScenarioPlugin for CellsFromFile {
         if self.path.is_empty() {
             return Err("path must name a snapshot CSV file".into());
         }
+        let from_guard = self.max_overlap.is_none();
         let max_overlap = *self.max_overlap.get_or_insert(ctx.guard.max_overlap);
         if !(max_overlap.is_finite() && max_overlap >= 0.0) {
             return Err(format!(
@@ -209,10 +210,15 @@ impl ScenarioPlugin for CellsFromFile {
         if let Some((i, j, h)) = deepest_overlap(&self.cells, ctx, max_overlap) {
             // Data rows start on line 2.
             return Err(format!(
-                "{}: the cells on lines {} and {} overlap by {h:.3} d, more than max_overlap = {max_overlap} d (default: the scenario's guard.max_overlap)",
+                "{}: the cells on lines {} and {} overlap by {h:.3} d, more than max_overlap = {max_overlap} d{}",
                 self.path,
                 i + 2,
                 j + 2,
+                if from_guard {
+                    " (by default the scenario's guard.max_overlap)"
+                } else {
+                    ""
+                }
             ));
         }
         Ok(())

@@ -806,12 +806,15 @@ fn cells_from_file_takes_overlaps_up_to_the_runs_guard() {
     let m = resolve_file(&pair(0.4), "", "").unwrap_err();
     assert!(m.contains("lines 2 and 3 overlap by 0.600 d"), "{m}");
     assert!(
-        m.contains("max_overlap = 0.5 d (default: the scenario's guard.max_overlap)"),
+        m.contains("max_overlap = 0.5 d (by default the scenario's guard.max_overlap)"),
         "{m}"
     );
     // The limit follows the scenario's guard…
     let m = resolve_file(&pair(0.82), "guard: (max_overlap: 0.1),", "").unwrap_err();
-    assert!(m.contains("more than max_overlap = 0.1 d"), "{m}");
+    assert!(
+        m.contains("more than max_overlap = 0.1 d (by default the scenario's guard"),
+        "{m}"
+    );
     resolve_file(&pair(0.4), "guard: (max_overlap: 0.7),", "").expect("under a 0.7 d guard");
     // …unless the plugin sets its own.
     resolve_file(
@@ -821,7 +824,7 @@ fn cells_from_file_takes_overlaps_up_to_the_runs_guard() {
     )
     .expect("under the plugin's own 0.2 d");
     let m = resolve_file(&pair(0.82), "", ", max_overlap: 0.1").unwrap_err();
-    assert!(m.contains("more than max_overlap = 0.1 d"), "{m}");
+    assert!(m.ends_with("more than max_overlap = 0.1 d"), "{m}");
     let m = resolve_file(&pair(0.82), "", ", max_overlap: -1").unwrap_err();
     assert!(
         m.contains("max_overlap must be a finite number ≥ 0 (got -1)"),
