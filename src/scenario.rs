@@ -369,8 +369,8 @@ impl StepperSpec {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GuardSpec {
-    /// Largest overlap between two cells, in `d` (default 0.5; a run at the
-    /// paper's step stays below 0.1 after pre-growth).
+    /// Largest overlap between two cells, in `d` (default 0.5; the droplet
+    /// at the paper's step reaches 0.15–0.18 d at 25,000 cells).
     pub max_overlap: f64,
     /// Largest move of a rod's outline in one step, in `d`: its centre's
     /// move plus its turn times `(l − d)/2` (a disk-like rod that spins
