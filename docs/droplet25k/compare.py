@@ -1,10 +1,12 @@
 """The 25,000-cell droplet runs of docs/droplet25k/runs.csv at their last frame.
 
 usage: compare.py docs/droplet25k/runs.csv [FAST SLOW]   (default adaptive-rkc1 1e-2 and 1e-3)
-Prints, for each observable: every method's mean +- sd over seeds (n);
-Euler's mean against each adaptive tolerance in that tolerance's spreads
-(z) with Welch's t; and SLOW - FAST at the same seed (mean, in FAST's
-spreads, paired t, seeds where SLOW is above FAST).
+Prints, for each observable at the last frame: every method's mean +- sd
+over seeds (n); Euler's mean against FAST and SLOW in their spreads (z),
+with Welch's t when Euler has two seeds or more; and SLOW - FAST at the
+same seed (mean, in FAST's spreads, paired t, seeds where SLOW is above
+and below FAST). Then SLOW - FAST at the same seed at each whole t/T
+from 4 to 10, for six observables.
 """
 import csv, math, sys
 from collections import defaultdict
