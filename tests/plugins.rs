@@ -717,23 +717,29 @@ fn app_of(path: &Path) -> App {
 
 // ---------------------------------------------------------------- 8
 
-/// The error of a scenario reading `csv` (written to a temp file).
-fn file_error(csv: &str) -> String {
+/// `csv` read by `cells_from_file` (written to a temp file) in a scenario
+/// of populations A (aspect ratio 2) and B (5) with `extra` fields and the
+/// plugin's own `settings`: the resolved scenario's error, if any.
+fn resolve_file(csv: &str, extra: &str, settings: &str) -> Result<(), String> {
     let tmp = tempfile::tempdir().unwrap();
-    let path = tmp.path().join("cells.csv");
-    std::fs::write(&path, csv).unwrap();
+    std::fs::write(tmp.path().join("cells.csv"), csv).unwrap();
     std::fs::write(
         tmp.path().join("s.ron"),
-        r#"(populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 5)], plugins: [cells_from_file(path: "cells.csv")])"#,
+        format!(
+            r#"(populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 5)], {extra} plugins: [cells_from_file(path: "cells.csv"{settings})])"#
+        ),
     )
     .unwrap();
-    let mut s = match Scenario::load(&tmp.path().join("s.ron"), &colony::plugins::registry()) {
-        Ok(s) => s,
-        Err(e) => return e.0,
-    };
-    match s.resolve() {
+    let mut s =
+        Scenario::load(&tmp.path().join("s.ron"), &colony::plugins::registry()).map_err(|e| e.0)?;
+    s.resolve().map_err(|e| e.0)
+}
+
+/// The error of a scenario reading `csv` (written to a temp file).
+fn file_error(csv: &str) -> String {
+    match resolve_file(csv, "", "") {
         Ok(()) => panic!("expected an error for\n{csv}"),
-        Err(e) => e.0,
+        Err(e) => e,
     }
 }
 
@@ -774,24 +780,6 @@ fn cells_from_file_accepts_a_good_file() {
         (c[1].pop, c[1].pos, c[1].len),
         (1, DVec2::new(10.0, 0.0), 3.0)
     );
-}
-
-/// `csv` read by `cells_from_file` (written to a temp file) in a scenario
-/// with `extra` fields and the plugin's own `settings`: the resolved
-/// scenario's error, if any.
-fn resolve_file(csv: &str, extra: &str, settings: &str) -> Result<(), String> {
-    let tmp = tempfile::tempdir().unwrap();
-    std::fs::write(tmp.path().join("cells.csv"), csv).unwrap();
-    std::fs::write(
-        tmp.path().join("s.ron"),
-        format!(
-            r#"(populations: [(name: "A", aspect_ratio: 2)], {extra} plugins: [cells_from_file(path: "cells.csv"{settings})])"#
-        ),
-    )
-    .unwrap();
-    let mut s =
-        Scenario::load(&tmp.path().join("s.ron"), &colony::plugins::registry()).map_err(|e| e.0)?;
-    s.resolve().map_err(|e| e.0)
 }
 
 #[test]
