@@ -159,13 +159,7 @@ pub fn colonies_from(
 pub fn tiled(path: &std::path::Path, copies: usize) -> Result<Colony, RunError> {
     let s = load(&scenario_text(1e4, "Euler(dt: 0.005)", "", OPEN_GUARD))?;
     let populations = s.settings.population_table();
-    let ctx = ScenarioContext {
-        physics: &s.settings.physics,
-        populations: &populations,
-        seed: s.settings.seed,
-        base_dir: std::path::Path::new("."),
-        guard: &s.settings.guard,
-    };
+    let ctx = s.settings.context(&populations, std::path::Path::new("."));
     let cells = crate::plugins::from_file::read_snapshot(path, &ctx, false)
         .map_err(|e| RunError::Input(format!("bench --tile: {e}")))?;
     let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));

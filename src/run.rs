@@ -11,7 +11,7 @@ use crate::mechanics::ContactLaw;
 use crate::output::{
     FrameRecord, RunOutput, begin_frame_record, write_frame_files, write_timing_row,
 };
-use crate::scenario::{InputError, Scenario, ScenarioContext, StepperSpec};
+use crate::scenario::{InputError, Scenario, StepperSpec};
 use bevy_app::App;
 use bevy_ecs::prelude::*;
 use std::path::{Path, PathBuf};
@@ -273,13 +273,7 @@ pub fn build_app(scenario: &mut Scenario, threads: usize) -> Result<App, RunErro
     app.finish();
     app.cleanup();
     let world = app.world_mut();
-    let ctx = ScenarioContext {
-        physics: &s.physics,
-        populations: &populations,
-        seed: s.seed,
-        base_dir: &scenario.base_dir,
-        guard: &s.guard,
-    };
+    let ctx = s.context(&populations, &scenario.base_dir);
     // Which plugin placed each cell, to report overlaps between plugins.
     let mut placed_by: std::collections::HashMap<Entity, usize> = Default::default();
     for (i, entry) in scenario.plugins.iter_mut().enumerate() {

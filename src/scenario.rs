@@ -664,6 +664,22 @@ fn positive(x: f64, field: &str) -> Result<(), String> {
 }
 
 impl ScenarioSettings {
+    /// What a plugin sees of these settings, with the population table
+    /// `populations` (built from them) and the scenario file's folder.
+    pub fn context<'a>(
+        &'a self,
+        populations: &'a Populations,
+        base_dir: &'a Path,
+    ) -> ScenarioContext<'a> {
+        ScenarioContext {
+            physics: &self.physics,
+            populations,
+            seed: self.seed,
+            base_dir,
+            guard: &self.guard,
+        }
+    }
+
     /// Check every field; the message names the offending one and its allowed range.
     pub fn validate(&self) -> Result<(), String> {
         let p = &self.physics;
@@ -912,13 +928,7 @@ impl Scenario {
         let mean_length = pops.iter().map(|p| p.aspect_ratio).sum::<f64>() / pops.len() as f64;
         self.settings.measurements.resolve(mean_length);
         let populations = self.settings.population_table();
-        let ctx = ScenarioContext {
-            physics: &self.settings.physics,
-            populations: &populations,
-            seed: self.settings.seed,
-            base_dir: &self.base_dir,
-            guard: &self.settings.guard,
-        };
+        let ctx = self.settings.context(&populations, &self.base_dir);
         for (i, entry) in self.plugins.iter_mut().enumerate() {
             entry.plugin.resolve(&ctx).map_err(|e| {
                 InputError(format!(
