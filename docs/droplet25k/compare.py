@@ -18,8 +18,9 @@ OBS = ["correlation_length", "correlation_length_d", "heterozygosity",
        "nematic_order"] + [f"periphery_fraction_A{w}" for w in ["", "_w1", "_w2", "_w3", "_w10", "_w20"]] + [
        "radial_order", "radial_order_A", "radial_order_B",
        "boundary_radius", "defects_plus", "defects_minus", "contacts", "mean_overlap"]
+rows = list(csv.DictReader(open(path)))
 last = defaultdict(dict)  # method -> seed -> row
-for r in csv.DictReader(open(path)):
+for r in rows:
     if r["last"] == "1":
         last[r["method"]][int(r["seed"])] = r
 
@@ -65,7 +66,7 @@ for o in OBS:
 # for the observables whose last-frame difference is the largest.
 print(f"\n{slow} - {fast} at the same seed, by t/T (mean, paired t, seeds above / below)")
 by_t = defaultdict(dict)  # (method, seed) -> t -> row
-for r in csv.DictReader(open(path)):
+for r in rows:
     t = float(r["t_over_T"])
     if abs(t - round(t)) < 1e-9:
         by_t[(r["method"], int(r["seed"]))][round(t)] = r
