@@ -6,7 +6,7 @@
 //! population` (lengths in `d`, `theta` in radians, `population` a name the
 //! scenario defines). Optional: `id` and `parent` (kept, so a restart keeps
 //! its lineage; later plugins' cells get ids above them) and `growth_rate`
-//! (kept for growing populations; an empty or absent one is drawn). Other
+//! (kept for growing populations; an empty, `NaN` or absent one is drawn). Other
 //! columns are ignored. A relative `path` is relative to the scenario file's
 //! folder. The restarted run's clock starts again at `t = 0`.
 
@@ -14,6 +14,7 @@ use crate::mechanics::{ContactLaw, for_each_contact};
 use crate::neighbours::{CellState, NeighbourGrid};
 use crate::placement::{CellSpec, spawn_cell};
 use crate::scenario::{ScenarioContext, ScenarioPlugin};
+use crate::snapshot::{Frame, FrameError};
 use bevy_ecs::prelude::*;
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
@@ -56,58 +57,26 @@ pub fn read_snapshot(
     keep_ids: bool,
 ) -> Result<Vec<CellSpec>, String> {
     let name = path.display();
-    let mut reader = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_path(path)
-        .map_err(|e| format!("cannot read {name}: {e}"))?;
-    let headers = reader
-        .headers()
-        .map_err(|e| format!("{name}: {e}"))?
-        .clone();
-    let column = |c: &str| headers.iter().position(|h| h == c);
-    let mut required = [0usize; 5];
-    for (slot, c) in required
-        .iter_mut()
-        .zip(["x", "y", "theta", "length", "population"])
-    {
-        *slot = column(c).ok_or_else(|| {
-            format!(
-                "{name}: missing column `{c}` (the file has: {}; needed: x, y, theta, length, population)",
-                headers.iter().collect::<Vec<_>>().join(", ")
-            )
-        })?;
-    }
-    let (id_col, parent_col, rate_col) = (column("id"), column("parent"), column("growth_rate"));
-    let mut cells = Vec::new();
+    let frame = Frame::read(path).map_err(|e| e.to_string())?;
+    let in_file = |e: &FrameError| e.in_file(path);
+    let rates = frame.number_column("growth_rate").map_err(in_file)?;
+    let (ids, parents) = if keep_ids {
+        (
+            frame.id().map_err(in_file)?,
+            frame.parent().map_err(in_file)?,
+        )
+    } else {
+        (None, None)
+    };
+    let mut cells = Vec::with_capacity(frame.len());
     let mut seen = std::collections::HashSet::new();
-    for record in reader.records() {
-        let record = record.map_err(|e| format!("{name}: {e}"))?;
-        let line = record.position().map_or(0, |p| p.line());
-        let field = |i: usize| record.get(i).unwrap_or("");
-        let number = |i: usize, c: &str| -> Result<f64, String> {
-            let v: f64 = field(i).parse().map_err(|_| {
-                format!(
-                    "{name}:{line}: column `{c}`: {:?} is not a number",
-                    field(i)
-                )
-            })?;
-            if v.is_finite() {
-                Ok(v)
-            } else {
-                Err(format!("{name}:{line}: column `{c}`: {v} is not finite"))
-            }
-        };
-        let [xc, yc, tc, lc, pc] = required;
-        let (x, y, theta, len) = (
-            number(xc, "x")?,
-            number(yc, "y")?,
-            number(tc, "theta")?,
-            number(lc, "length")?,
-        );
+    for k in 0..frame.len() {
+        let line = frame.lines[k];
+        let len = frame.length[k];
         if len <= 0.0 {
             return Err(format!("{name}:{line}: column `length`: {len} must be > 0"));
         }
-        let pop_name = field(pc);
+        let pop_name = &frame.population[k];
         let pop = ctx.populations.index_of(pop_name).ok_or_else(|| {
             let known: Vec<_> = ctx
                 .populations
@@ -117,43 +86,34 @@ pub fn read_snapshot(
                 .collect();
             format!("{name}:{line}: population {pop_name:?} is not one of the scenario's {known:?}")
         })?;
-        let int = |i: Option<usize>, c: &str| -> Result<Option<u64>, String> {
-            match i.map(field) {
-                None | Some("") => Ok(None),
-                Some(v) => v
-                    .parse()
-                    .map(Some)
-                    .map_err(|_| format!("{name}:{line}: column `{c}`: {v:?} is not a cell id")),
-            }
-        };
-        let identity = if keep_ids {
-            match int(id_col, "id")? {
-                Some(id) => {
-                    if !seen.insert(id) {
-                        return Err(format!("{name}:{line}: id {id} appears twice"));
-                    }
-                    Some((id, int(parent_col, "parent")?))
+        let identity = match ids.and_then(|ids| ids[k]) {
+            Some(id) => {
+                if !seen.insert(id) {
+                    return Err(format!("{name}:{line}: id {id} appears twice"));
                 }
-                None => None,
+                Some((id, parents.and_then(|p| p[k])))
             }
-        } else {
-            None
+            None => None,
         };
-        let rate = match rate_col.map(field) {
-            None | Some("") => None,
-            Some(_) => {
-                let g = number(rate_col.unwrap_or(0), "growth_rate")?;
-                if g < 0.0 {
-                    return Err(format!(
-                        "{name}:{line}: column `growth_rate`: {g} must be ≥ 0"
-                    ));
-                }
-                Some(g)
+        // An empty rate (NaN) is drawn.
+        let rate = match rates.map(|r| r[k]) {
+            Some(g) if g.is_nan() => None,
+            None => None,
+            Some(g) if !g.is_finite() => {
+                return Err(format!(
+                    "{name}:{line}: column `growth_rate`: {g} is not finite"
+                ));
             }
+            Some(g) if g < 0.0 => {
+                return Err(format!(
+                    "{name}:{line}: column `growth_rate`: {g} must be ≥ 0"
+                ));
+            }
+            Some(g) => Some(g),
         };
         cells.push(CellSpec {
-            pos: DVec2::new(x, y),
-            theta,
+            pos: DVec2::new(frame.x[k], frame.y[k]),
+            theta: frame.theta[k],
             len,
             pop,
             identity,

@@ -202,25 +202,15 @@ fn last_snapshot(dir: &Path) -> Option<PathBuf> {
 }
 
 fn read_cells(path: &Path) -> Result<HashMap<u64, (f64, f64, f64)>, RunError> {
-    let err = |e: &dyn std::fmt::Display| RunError::Io(format!("{}: {e}", path.display()));
-    let mut r = csv::Reader::from_path(path).map_err(|e| err(&e))?;
-    let h = r.headers().map_err(|e| err(&e))?.clone();
-    let col = |c: &str| {
-        h.iter()
-            .position(|x| x == c)
-            .ok_or_else(|| err(&format!("no column {c}")))
-    };
-    let (ci, cx, cy, ct) = (col("id")?, col("x")?, col("y")?, col("theta")?);
-    let mut out = HashMap::new();
-    for rec in r.records() {
-        let rec = rec.map_err(|e| err(&e))?;
-        let f = |c: usize| rec[c].parse::<f64>().map_err(|e| err(&e));
-        out.insert(
-            rec[ci].parse::<u64>().map_err(|e| err(&e))?,
-            (f(cx)?, f(cy)?, f(ct)?),
-        );
-    }
-    Ok(out)
+    let snap = crate::snapshot::Frame::read(path)?;
+    let ids = snap
+        .required_ids()
+        .map_err(|e| RunError::Input(e.in_file(path)))?;
+    Ok(ids
+        .into_iter()
+        .enumerate()
+        .map(|(k, id)| (id, (snap.x[k], snap.y[k], snap.theta[k])))
+        .collect())
 }
 
 fn last_observables(path: &Path) -> BTreeMap<String, f64> {

@@ -30,6 +30,7 @@ pub mod progress;
 pub mod render;
 pub mod run;
 pub mod scenario;
+pub mod snapshot;
 pub mod stability;
 pub mod sweep;
 pub mod trig;

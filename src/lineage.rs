@@ -130,79 +130,36 @@ fn read_frame(
     r_alpha: f64,
     width: f64,
 ) -> Result<(Frame, ParentLinks), RunError> {
-    let mut reader = csv::Reader::from_path(path).map_err(|e| io(path, e))?;
-    let headers = reader.headers().map_err(|e| io(path, e))?.clone();
-    let col = |c: &str| {
-        headers
-            .iter()
-            .position(|h| h == c)
-            .ok_or_else(|| io(path, format!("missing column `{c}`")))
-    };
-    let (ci, cp, cpop, cx, cy, ct, cl) = (
-        col("id")?,
-        col("parent")?,
-        col("population")?,
-        col("x")?,
-        col("y")?,
-        col("theta")?,
-        col("length")?,
-    );
-    let mut ids = Vec::new();
-    let mut parents = Vec::new();
-    let mut pops = Vec::new();
+    let snap = crate::snapshot::Frame::read(path)?;
+    let bad = |e: &crate::snapshot::FrameError| RunError::Input(e.in_file(path));
+    let ids = snap.required_ids().map_err(|e| bad(&e))?;
+    let parent_of = snap
+        .parent()
+        .map_err(bad)?
+        .ok_or_else(|| io(path, "missing column `parent`"))?;
     let mut names: Vec<String> = Vec::new();
+    let mut pops = Vec::with_capacity(snap.len());
     let mut state = CellState::default();
-    for (k, rec) in reader.records().enumerate() {
-        let rec = rec.map_err(|e| io(path, e))?;
-        let line = k + 2;
-        let num = |c: usize| -> Result<f64, RunError> {
-            rec[c]
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| {
-                    io(
-                        path,
-                        format!("line {line}: {:?} is not a finite number", &rec[c]),
-                    )
-                })
-        };
-        let id: u64 = rec[ci].parse().map_err(|_| {
-            io(
-                path,
-                format!("line {line}: {:?} is not a cell id", &rec[ci]),
-            )
-        })?;
-        let parent = if rec[cp].is_empty() {
-            None
-        } else {
-            Some(rec[cp].parse::<u64>().map_err(|_| {
-                io(
-                    path,
-                    format!("line {line}: {:?} is not a cell id", &rec[cp]),
-                )
-            })?)
-        };
-        let name = rec[cpop].to_string();
-        let pop = match names.iter().position(|n| *n == name) {
+    for k in 0..snap.len() {
+        let name = &snap.population[k];
+        let pop = match names.iter().position(|n| n == name) {
             Some(p) => p,
             None => {
-                names.push(name);
+                names.push(name.clone());
                 names.len() - 1
             }
         };
         state.push(
             Entity::PLACEHOLDER,
-            DVec2::new(num(cx)?, num(cy)?),
-            num(ct)?,
-            num(cl)?,
+            DVec2::new(snap.x[k], snap.y[k]),
+            snap.theta[k],
+            snap.length[k],
             0.0,
             pop as u16,
         );
-        ids.push(id);
-        parents.push((id, parent));
         pops.push(pop);
     }
+    let parents: ParentLinks = ids.iter().copied().zip(parent_of.iter().copied()).collect();
     let s = &state;
     let law = ContactLaw::new(d, 1.0);
     let pairs = contacts_of(s, &law)

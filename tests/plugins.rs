@@ -869,6 +869,21 @@ fn cells_from_file_refuses_bad_files() {
     assert!(m.contains("column `length`"), "{m}");
     let m = file_error(&format!("{HEADER}\n1099511627777,,A,0,0,0,1,-0.5\n"));
     assert!(m.contains("column `growth_rate`"), "{m}");
+    let m = file_error(&format!(
+        "{HEADER}\n1099511627777,,A,0,0,0,1,\n2199023255553,,A,5,0,0,1,fast\n"
+    ));
+    assert!(
+        m.contains("cells.csv:3: column `growth_rate`: \"fast\" is not a number"),
+        "{m}"
+    );
+    // Ids that are not ids: refused when kept, ignored when not.
+    let labels = format!("{HEADER}\ncell-1,,A,0,0,0,1,\ncell-2,cell-1,A,5,0,0,1,\n");
+    let m = file_error(&labels);
+    assert!(
+        m.contains("cells.csv:2: column `id`: \"cell-1\" is not a cell id"),
+        "{m}"
+    );
+    resolve_file(&labels, "", ", keep_ids: false").expect("ids are ignored");
     // No cells.
     let m = file_error(&format!("{HEADER}\n"));
     assert!(m.contains("zero cells"), "{m}");
