@@ -6,7 +6,8 @@ over seeds (n); Euler's mean against FAST and SLOW in their spreads (z),
 with Welch's t when Euler has two seeds or more; and SLOW - FAST at the
 same seed (mean, in FAST's spreads, paired t, seeds where SLOW is above
 and below FAST). Then SLOW - FAST at the same seed at each whole t/T
-from 4 to 10, for six observables.
+from 4 to 10, for six observables. Last, each Euler seed against the
+adaptive runs of the same seed (same start, same growth rates).
 """
 import csv, math, sys
 from collections import defaultdict
@@ -83,3 +84,34 @@ for o in ["periphery_fraction_A_w1", "periphery_fraction_A", "radial_order", "ra
             tt = md / (sd_d / math.sqrt(len(d))) if sd_d > 0 else float("nan")
             line += f" | {t}: {md:+.3g} (t {tt:+.1f}, {sum(x > 0 for x in d)}/{sum(x < 0 for x in d)})"
     print(line)
+
+# Euler against the adaptive runs of the same seeds. A seed fixes the
+# initial droplet and the growth rates, and much of the seed-to-seed
+# spread at 25,000 cells follows from them (the rim fraction of seed 4 is
+# 0.000, 0.011 and 0.009 at the three tolerances), so a few Euler seeds are
+# compared with the adaptive runs at those seeds: each Euler seed minus the
+# mean of its seed's adaptive runs. The scale of one such difference is
+# estimated from the same-seed differences between two tolerances (FAST and
+# SLOW), whose runs also part chaotically from the same start.
+eu = [m for m in methods if m.startswith("euler")]
+adaptive = [m for m in methods if not m.startswith("euler")]
+for e in eu:
+    seeds = sorted(last[e])
+    print(f"\n{e} against the adaptive runs of its seeds {seeds} (each seed: Euler - mean of {', '.join(adaptive)})")
+    for o in OBS:
+        val = lambda m, s: float(last[m][s][o]) if s in last[m] and last[m][s][o] != "" else None
+        per = []
+        for s in seeds:
+            same = [v for v in (val(a, s) for a in adaptive) if v is not None]
+            if val(e, s) is not None and same:
+                per.append(val(e, s) - sum(same) / len(same))
+        pair = [val(slow, s) - val(fast, s) for s in set(last.get(fast, {})) & set(last.get(slow, {}))
+                if val(slow, s) is not None and val(fast, s) is not None]
+        spread = [v for v in (val(fast, s) for s in last.get(fast, {})) if v is not None]
+        if len(per) < 1 or len(pair) < 2 or len(spread) < 2:
+            continue
+        md = sum(per) / len(per)
+        _, sd_pair = stats(pair)
+        _, sf = stats(spread)
+        t = md / (sd_pair / math.sqrt(len(per))) if sd_pair > 0 else float("nan")
+        print(f"{o:26s} {', '.join(f'{x:+.3g}' for x in per):24s} mean {md:+.3g} = {md / sf:+.2f} spreads of {fast}, {t:+.2f} same-seed scatters / sqrt({len(per)})")
