@@ -24,13 +24,15 @@ pub const PASS_CHUNK: usize = 2048;
 const SPIN: Duration = Duration::from_millis(2);
 
 /// The bits of [`Shared::state`]: the job's number above bit 32, then
-/// whether it is closed to newcomers, then how many workers are inside it.
+/// whether it is closed to newcomers, then how many workers have joined it
+/// (those that left included, so a job takes no more than it asked for in
+/// all, however soon its first workers leave).
 const EPOCH_SHIFT: u32 = 32;
 const CLOSED: u64 = 1 << 31;
-const INSIDE: u64 = CLOSED - 1;
+const JOINED: u64 = CLOSED - 1;
 
 /// A job as the workers see it: the caller's closure, its lifetime erased.
-/// [`Team::run`] keeps the closure alive until no worker is inside it.
+/// [`Team::run`] keeps the closure alive until every worker that joined has left it.
 #[derive(Clone, Copy)]
 struct Job(*const (dyn Fn(usize) + Sync + 'static));
 
@@ -41,6 +43,8 @@ struct Shared {
     state: AtomicU64,
     /// Most workers the open job takes (see [`Team::run`]).
     wanted: AtomicU64,
+    /// Workers that have left the job, which the caller waits for.
+    left: AtomicU64,
     job: Mutex<Option<Job>>,
     sleepers: AtomicUsize,
     sleep: Mutex<()>,
@@ -74,6 +78,7 @@ impl Team {
         let shared = Arc::new(Shared {
             state: AtomicU64::new(CLOSED),
             wanted: AtomicU64::new(0),
+            left: AtomicU64::new(0),
             job: Mutex::new(None),
             sleepers: AtomicUsize::new(0),
             sleep: Mutex::new(()),
@@ -123,8 +128,9 @@ impl Team {
         };
         let shared = &*self.shared;
         // SAFETY: only the lifetime changes; the workers call the closure
-        // only while they are counted inside this job, and this function
-        // waits for that count to reach zero before it returns or unwinds.
+        // only between joining this job and leaving it, and this function
+        // waits for every worker that joined to leave before it returns or
+        // unwinds.
         let job = unsafe {
             std::mem::transmute::<
                 *const (dyn Fn(usize) + Sync + '_),
@@ -134,7 +140,9 @@ impl Team {
         *lock(&shared.job) = Some(Job(job));
         shared
             .wanted
-            .store(helpers.min(INSIDE as usize) as u64, Ordering::Relaxed);
+            .store(helpers.min(JOINED as usize) as u64, Ordering::Relaxed);
+        // No worker is in a job now: the last call waited for all of them.
+        shared.left.store(0, Ordering::Relaxed);
         let epoch = (shared.state.load(Ordering::Acquire) >> EPOCH_SHIFT).wrapping_add(1);
         shared.state.store(epoch << EPOCH_SHIFT, Ordering::SeqCst);
         if shared.sleepers.load(Ordering::SeqCst) > 0 {
@@ -142,9 +150,10 @@ impl Team {
             shared.wake.notify_all();
         }
         let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
-        shared.state.fetch_or(CLOSED, Ordering::AcqRel);
+        // Closed, no worker can join, so those that joined are all there are.
+        let joined = shared.state.fetch_or(CLOSED, Ordering::AcqRel) & JOINED;
         let mut spins = 0u32;
-        while shared.state.load(Ordering::Acquire) & INSIDE != 0 {
+        while shared.left.load(Ordering::Acquire) < joined {
             spins = spins.wrapping_add(1);
             if spins.is_multiple_of(1024) {
                 std::thread::yield_now();
@@ -196,7 +205,7 @@ fn work(shared: &Shared, me: usize) {
         let state = shared.state.load(Ordering::Acquire);
         let epoch = state >> EPOCH_SHIFT;
         if epoch != seen {
-            if state & CLOSED != 0 || state & INSIDE >= shared.wanted.load(Ordering::Relaxed) {
+            if state & CLOSED != 0 || state & JOINED >= shared.wanted.load(Ordering::Relaxed) {
                 seen = epoch;
                 continue;
             }
@@ -215,7 +224,7 @@ fn work(shared: &Shared, me: usize) {
             if let Err(panic) = outcome {
                 lock(&shared.panic).get_or_insert(panic);
             }
-            shared.state.fetch_sub(1, Ordering::AcqRel);
+            shared.left.fetch_add(1, Ordering::AcqRel);
             idle_since = Instant::now();
             spins = 0;
             continue;
@@ -489,13 +498,17 @@ mod tests {
     #[test]
     fn a_pass_takes_no_more_workers_than_it_asks_for() {
         let team = Team::new(4);
-        // Each call stays long enough (5 ms) for every worker to join,
-        // waking from sleep if need be; count the threads that entered.
+        // The caller stays long enough (5 ms) for every worker to join,
+        // waking from sleep if need be, while a worker leaves at once (so
+        // a limit on the workers inside at a time would let them all in,
+        // one after another); count the threads that entered.
         let entered = |helpers: usize| {
             let count = AtomicUsize::new(0);
-            team.run(helpers, &|_| {
+            team.run(helpers, &|me| {
                 count.fetch_add(1, Ordering::SeqCst);
-                std::thread::sleep(Duration::from_millis(5));
+                if me == 0 {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
             });
             count.into_inner()
         };
