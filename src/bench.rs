@@ -226,6 +226,11 @@ pub struct BenchRow {
     /// what compares steppers whose steps differ (cell-time per wall
     /// second is their product).
     pub mean_dt: f64,
+    /// Whether the cells were kept in the neighbour list's order
+    /// ([`crate::order`]): `spatial`, or `spawn` with that off.
+    pub cell_order: &'static str,
+    /// Reorders of the cells in the ECS tables during the timed steps.
+    pub reorders: u64,
 }
 
 fn scenario_text(division_time: f64, stepper: &str, extra: &str, guard: &str) -> String {
@@ -303,13 +308,15 @@ pub fn grow_colonies(
     Ok(saved)
 }
 
-/// Time `min_seconds` (at least `min_steps` steps) of full steps from `cells` on `threads` threads.
+/// Time `min_seconds` (at least `min_steps` steps) of full steps from
+/// `cells` on `threads` threads, with the cells kept in the neighbour
+/// list's order (`spatial`, the default of a run) or in spawn order.
 pub fn time_steps(
     colony: &Colony,
     stepper: &crate::scenario::StepperSpec,
     threads: usize,
-    min_steps: u64,
-    min_seconds: f64,
+    spatial: bool,
+    (min_steps, min_seconds): (u64, f64),
 ) -> Result<BenchRow, RunError> {
     let text = scenario_text(
         1e4,
@@ -320,7 +327,9 @@ pub fn time_steps(
     let mut s = load(&text)?;
     let mut app = build_app(&mut s, threads)?;
     let world = app.world_mut();
-    // Warm up (first run builds the schedule and sizes the buffers).
+    world.resource_mut::<crate::order::CellOrder>().spatial = spatial;
+    // Warm up (first run builds the schedule and sizes the buffers; with
+    // `spatial`, the first step reorders the cells).
     for _ in 0..3 {
         world.run_schedule(SimStep);
     }
@@ -329,6 +338,7 @@ pub fn time_steps(
         let list = world.resource::<crate::neighbour_list::NeighbourList>();
         (list.rebuilds, list.relisted)
     };
+    let reorders_before = world.resource::<crate::order::CellOrder>().reorders;
     let t_start = world.resource::<SimClock>().t;
     let start = Instant::now();
     let mut steps = 0;
@@ -422,6 +432,8 @@ pub fn time_steps(
         kernel_s,
         full_over_kernel: wall / evaluations / kernel_s,
         mean_dt,
+        cell_order: if spatial { "spatial" } else { "spawn" },
+        reorders: world.resource::<crate::order::CellOrder>().reorders - reorders_before,
     })
 }
 
@@ -445,14 +457,14 @@ fn time_kernel(world: &mut World, min_evals: u64, min_seconds: f64) -> f64 {
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -475,7 +487,9 @@ impl BenchRow {
             self.kernel_s,
             self.full_over_kernel,
             self.mean_dt,
-            self.relisted
+            self.relisted,
+            self.cell_order,
+            self.reorders
         )
     }
 }

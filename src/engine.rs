@@ -749,6 +749,7 @@ impl Plugin for SimulationPlugin {
             .init_resource::<DivideTimer>()
             .init_resource::<CellCount>()
             .init_resource::<crate::growth::Births>()
+            .init_resource::<crate::order::CellOrder>()
             .configure_sets(
                 SimStep,
                 (
@@ -772,7 +773,9 @@ impl Plugin for SimulationPlugin {
             .add_systems(
                 SimStep,
                 (
-                    rebuild_neighbour_grid.in_set(SimulationSystems::RebuildNeighbours),
+                    (rebuild_neighbour_grid, crate::order::reorder_cells)
+                        .chain()
+                        .in_set(SimulationSystems::RebuildNeighbours),
                     apply_contact_forces.in_set(SimulationSystems::ContactForces),
                     integrate_cells.in_set(SimulationSystems::Integrate),
                     (start_divide_timer, divide_cells, stop_divide_timer)

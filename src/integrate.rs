@@ -261,6 +261,11 @@ pub trait Stepper: Send + Sync + 'static {
         dynamics: &mut Dynamics<'_>,
         max_dt: f64,
     ) -> Result<StepReport, StepError>;
+    /// The packed order changed between steps ([`crate::order`]):
+    /// `new_of_old[i]` is the new index of the cell at index `i`. A
+    /// stepper that keeps per-cell values from one step to the next puts
+    /// them in the new order.
+    fn renumber(&mut self, _new_of_old: &[u32]) {}
 }
 
 /// Forward Euler with a fixed step: the authors' method.
@@ -1014,6 +1019,16 @@ impl PowerIteration {
     /// for 7 digits of the force difference.
     const PROBE: f64 = 1e-7;
 
+    /// Put the warm start in a new packed order (see [`Stepper::renumber`]);
+    /// cells beyond it (born since the last estimate) start from zero.
+    pub fn renumber(&mut self, new_of_old: &[u32]) {
+        let mut v = vec![(DVec2::ZERO, 0.0); new_of_old.len()];
+        for (&j, &x) in new_of_old.iter().zip(&self.v) {
+            v[j as usize] = x;
+        }
+        self.v = v;
+    }
+
     /// Start the next estimate from `v` (e.g. a rejected step's error,
     /// which an unstable mode dominates) instead of the last eigenvector.
     pub fn seed(&mut self, v: impl Iterator<Item = (DVec2, f64)>) {
@@ -1296,6 +1311,10 @@ impl Stepper for AdaptiveRkc {
 
     fn lands_on_events(&self) -> bool {
         true
+    }
+
+    fn renumber(&mut self, new_of_old: &[u32]) {
+        self.power.renumber(new_of_old);
     }
 
     fn step(

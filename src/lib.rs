@@ -20,6 +20,7 @@ pub mod mechanics;
 pub mod neighbour_list;
 pub mod neighbours;
 pub mod nematic;
+pub mod order;
 pub mod output;
 pub mod parallel;
 pub mod params;

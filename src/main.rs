@@ -111,6 +111,12 @@ enum Command {
         /// the cost per step against N up to 10^5-10^6 cells.
         #[arg(long, requires = "from")]
         tile: bool,
+        /// Orders of the cells in the ECS tables to time, comma-separated:
+        /// `spatial` (a run's: kept in the neighbour list's order, see
+        /// BENCHMARKS.md, session 21) and `spawn` (the order they were
+        /// spawned in, as before).
+        #[arg(long, value_delimiter = ',', default_value = "spatial")]
+        cell_order: Vec<CellOrderArg>,
     },
     /// Run a sweep: every member of a sweep file (a base scenario, the
     /// settings to vary and the seeds), here or as a Slurm job array.
@@ -519,13 +525,14 @@ fn main() -> ExitCode {
             steppers,
             from,
             tile,
+            cell_order,
         }) => bench(
             cells,
             threads,
             (*min_steps, *min_seconds),
             steppers,
-            from.as_deref(),
-            *tile,
+            (from.as_deref(), *tile),
+            cell_order,
             cli.quiet,
         ),
         Some(Command::Sweep(args)) => sweep(args, cli.quiet),
@@ -685,13 +692,22 @@ fn main() -> ExitCode {
     }
 }
 
+/// `colony bench --cell-order`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum CellOrderArg {
+    /// Kept in the neighbour list's order.
+    Spatial,
+    /// In the order they were spawned.
+    Spawn,
+}
+
 fn bench(
     cells: &[usize],
     threads: &[usize],
     (min_steps, min_seconds): (u64, f64),
     steppers: &[String],
-    from: Option<&std::path::Path>,
-    tile: bool,
+    (from, tile): (Option<&std::path::Path>, bool),
+    orders: &[CellOrderArg],
     quiet: bool,
 ) -> Result<ExitCode, RunError> {
     let say = |m: &str| {
@@ -754,9 +770,18 @@ fn bench(
     println!("{}", colony::bench::BENCH_HEADER);
     for cells in &colonies {
         for &t in threads {
-            for spec in &specs {
-                let row = colony::bench::time_steps(cells, spec, t, min_steps, min_seconds)?;
-                println!("{}", row.csv());
+            for &order in orders {
+                for spec in &specs {
+                    let spatial = order == CellOrderArg::Spatial;
+                    let row = colony::bench::time_steps(
+                        cells,
+                        spec,
+                        t,
+                        spatial,
+                        (min_steps, min_seconds),
+                    )?;
+                    println!("{}", row.csv());
+                }
             }
         }
     }

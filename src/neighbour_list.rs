@@ -86,6 +86,9 @@ struct Reference {
     slack: Vec<f64>,
 }
 
+/// Blocks of [`NeighbourList::disorder`].
+pub const ORDER_BLOCKS: usize = 8;
+
 /// Most cells that moved past half the skin that an update lists again on
 /// their own ([`NeighbourList::update`]); more rebuild the list.
 pub const MAX_RELISTED: usize = 8;
@@ -615,6 +618,72 @@ impl NeighbourList {
         true
     }
 
+    /// Whether the last update rebuilt the list from a fresh grid: its
+    /// sorted order is then the grid's, with no appended rod.
+    pub fn is_fresh(&self) -> bool {
+        self.appended == 0 && self.moved_out == 0 && !self.entities.is_empty()
+    }
+
+    /// The sorted index of each packed cell.
+    pub fn rank(&self) -> &[u32] {
+        &self.rank
+    }
+
+    /// The listed cells' entities in the list's (sorted) order.
+    pub fn sorted_entities(&self) -> Vec<Entity> {
+        self.source
+            .iter()
+            .map(|&i| self.entities[i as usize])
+            .collect()
+    }
+
+    /// How far the packed order is from the list's: the fraction of rods
+    /// whose packed index lies in another of [`ORDER_BLOCKS`] equal blocks
+    /// of the cells than their sorted index. A team's threads each take a
+    /// block of both orders, so this is about the fraction of cells a
+    /// thread reads that another wrote; it depends on the cells only, not
+    /// on the number of threads.
+    pub fn disorder(&self) -> f64 {
+        let n = self.source.len();
+        if n == 0 {
+            return 0.0;
+        }
+        let block = |k: usize| k * ORDER_BLOCKS / n;
+        let apart = (self.source.iter().enumerate())
+            .filter(|&(k, &i)| block(k) != block(i as usize))
+            .count();
+        apart as f64 / n as f64
+    }
+
+    /// Follow a change of the packed order only: `new_of_old[i]` is the
+    /// new packed index of the cell at packed index `i`, and `state` is
+    /// packed in the new order (the same cells, the same values). The pairs
+    /// and the rods, which are in the list's own order, do not change.
+    pub fn renumber(&mut self, new_of_old: &[u32], state: &CellState) {
+        let n = new_of_old.len();
+        assert!(
+            n == self.entities.len() && n == state.len() && self.pending.is_empty(),
+            "renumber: the list is not the state's"
+        );
+        let mut old_of_new = vec![0u32; n];
+        for (i, &j) in new_of_old.iter().enumerate() {
+            old_of_new[j as usize] = i as u32;
+        }
+        let permute = |v: &mut Vec<f64>| {
+            *v = old_of_new.iter().map(|&i| v[i as usize]).collect();
+        };
+        let r = &mut self.reference;
+        r.pos = old_of_new.iter().map(|&i| r.pos[i as usize]).collect();
+        permute(&mut r.theta);
+        permute(&mut r.len);
+        permute(&mut r.slack);
+        self.entities.clone_from(&state.entity);
+        for i in &mut self.source {
+            *i = new_of_old[*i as usize];
+        }
+        self.rank = crate::mechanics::ranks_of(&self.source);
+    }
+
     /// Listed pairs.
     pub fn pairs(&self) -> usize {
         self.partners.len()
@@ -756,6 +825,71 @@ mod tests {
             "{} rebuilds",
             list.rebuilds
         );
+    }
+
+    #[test]
+    fn a_renumbered_list_gives_the_same_forces_in_the_new_order_and_stays_exact() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let state = cluster(6, 500);
+        let mut list = NeighbourList::new(0.2);
+        let mut before = ContactForces::default();
+        list.forces(&state, &law, None, &mut before).unwrap();
+        let rebuilds = list.rebuilds;
+        assert!(list.is_fresh());
+        // The cluster is packed in random order: far from the list's.
+        assert!(list.disorder() > 0.5, "disorder {}", list.disorder());
+        // Pack the cells in the list's order, as `crate::order` does.
+        let order = list.sorted_entities();
+        let old_index = |e: Entity| state.entity.iter().position(|&x| x == e).unwrap();
+        let mut sorted = CellState::default();
+        for &e in &order {
+            let i = old_index(e);
+            sorted.push(
+                e,
+                state.pos[i],
+                state.theta[i],
+                state.len[i],
+                state.rate[i],
+                state.pop[i],
+            );
+        }
+        let mut new_of_old = vec![0u32; state.len()];
+        for (j, &e) in order.iter().enumerate() {
+            new_of_old[old_index(e)] = j as u32;
+        }
+        list.renumber(&new_of_old, &sorted);
+        assert_eq!(list.disorder(), 0.0);
+        assert_eq!(list.sorted_entities(), sorted.entity);
+        // Valid as it stands, and the same forces bit for bit, cell by cell.
+        let mut after = ContactForces::default();
+        list.forces(&sorted, &law, None, &mut after).unwrap();
+        assert_eq!(list.rebuilds, rebuilds, "renumbering rebuilt the list");
+        for (i, &j) in new_of_old.iter().enumerate() {
+            let (a, b) = (before.force[i], after.force[j as usize]);
+            assert_eq!(
+                (a.x.to_bits(), a.y.to_bits()),
+                (b.x.to_bits(), b.y.to_bits())
+            );
+            assert_eq!(
+                before.torque[i].to_bits(),
+                after.torque[j as usize].to_bits()
+            );
+        }
+        // The references moved with their cells: moves are measured from
+        // the right ones, so small moves keep the list exact and one past
+        // half the skin is found.
+        let mut moved = sorted.clone();
+        for i in 0..moved.len() {
+            moved.pos[i].x += 0.04;
+        }
+        list.forces(&moved, &law, None, &mut after).unwrap();
+        assert_eq!(list.rebuilds, rebuilds, "moves within the skin rebuilt");
+        assert_forces_match_a_grid(&moved, &after, "after small moves");
+        let k = 17;
+        moved.pos[k].y += 0.5;
+        list.forces(&moved, &law, None, &mut after).unwrap();
+        assert_eq!(list.relisted, 1, "the cell past the skin was not found");
+        assert_forces_match_a_grid(&moved, &after, "after one far move");
     }
 
     /// Divide cell `i` of `state` in two along its axis, as the division

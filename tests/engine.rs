@@ -313,3 +313,135 @@ fn a_step_starts_from_the_last_steps_forces_only_when_they_are_a_fresh_evaluatio
         "{reused} of {steps} steps reused the last forces, {moved} nudged"
     );
 }
+
+/// A test plugin: `side × side` rods of population 0 on a lattice where
+/// each touches its neighbours (rows 0.98 d apart), of lengths between half
+/// and all of the division length (so cells divide from the first steps),
+/// spawned in a scrambled order: the ECS order is far from space order.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct Scrambled {
+    side: usize,
+}
+
+impl ScenarioPlugin for Scrambled {
+    fn place(&mut self, world: &mut World, ctx: &ScenarioContext) -> Result<(), String> {
+        let l = ctx.populations.get(0).division_length;
+        let n = self.side * self.side;
+        for k in 0..n {
+            let i = (k * 7919) % n;
+            let (row, col) = (i / self.side, i % self.side);
+            let len = l * (0.5 + 0.49 * ((i as f64 * 0.618_034).fract()));
+            let p = DVec2::new(col as f64 * (l + 0.05), row as f64 * 0.98);
+            spawn_root(world, p, 0.0, len, 0)?;
+        }
+        Ok(())
+    }
+}
+
+/// Position, angle, length and growth rate of every cell by id.
+fn cells_by_id(world: &mut World) -> Vec<(u64, [u64; 5])> {
+    use colony::components::{Length, Orientation};
+    let mut q = world.query::<(&CellId, &Position, &Orientation, &Length, &GrowthRate)>();
+    let mut cells: Vec<_> = q
+        .iter(world)
+        .map(|(id, p, o, l, g)| {
+            let bits = [p.0.x, p.0.y, o.0, l.0, g.0].map(f64::to_bits);
+            (id.id, bits)
+        })
+        .collect();
+    cells.sort_unstable_by_key(|c| c.0);
+    cells
+}
+
+#[test]
+fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them() {
+    use colony::neighbour_list::NeighbourList;
+    use colony::neighbours::CellState;
+    use colony::order::CellOrder;
+    let mut registry = registry();
+    registry.register::<Scrambled>("scrambled", "test lattice, scrambled");
+    let run = |threads: usize, spatial: bool| {
+        let mut s = Scenario::parse(
+            r#"(
+                populations: [(name: "A", aspect_ratio: 4)],
+                physics: (division_time: 20),
+                stepper: Euler(dt: 0.005),
+                stop: (cells: None, time: 1000.0),
+                output: (frame_interval: 1000.0, snapshot_interval: None),
+                plugins: [scrambled(side: 40)],
+            )"#,
+            "test.ron",
+            &registry,
+        )
+        .unwrap();
+        s.resolve().unwrap();
+        let mut app = build_app(&mut s, threads).unwrap();
+        let world = app.world_mut();
+        world.resource_mut::<CellOrder>().spatial = spatial;
+        let mut reordered_steps = Vec::new();
+        for step in 0..400 {
+            if step == 150 {
+                // A cell spawned by some other system: it comes after
+                // every cell, and the list rebuilds for it.
+                spawn_root(world, DVec2::new(-3.0, 20.0), 0.0, 3.0, 0).unwrap();
+            }
+            let reorders = world.resource::<CellOrder>().reorders;
+            world.run_schedule(SimStep);
+            if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+                panic!("simulation failure: {e}");
+            }
+            if world.resource::<CellOrder>().reorders > reorders {
+                reordered_steps.push(step);
+                // The tables, and so the packed cells, are in the list's order.
+                let list = world.resource::<NeighbourList>();
+                let state = world.resource::<CellState>();
+                assert_eq!(list.disorder(), 0.0, "step {step}");
+                assert_eq!(list.sorted_entities(), state.entity, "step {step}");
+            }
+        }
+        let o = world.resource::<CellOrder>();
+        let list = world.resource::<NeighbourList>();
+        let counts = (o.reorders, list.rebuilds, list.patched);
+        (cells_by_id(world), counts, reordered_steps)
+    };
+    let (one, (reorders, rebuilds, patched), steps_with) = run(1, true);
+    let (two, counts_two, steps_two) = run(2, true);
+    let (spawn, (no_reorders, spawn_rebuilds, spawn_patched), ..) = run(2, false);
+    eprintln!(
+        "{} cells; spatial: reorders at steps {steps_with:?}, {rebuilds} rebuilds, {patched} divisions patched; spawn order: {spawn_rebuilds} rebuilds, {spawn_patched} patched",
+        one.len()
+    );
+    assert_eq!(one.len(), spawn.len());
+    assert!(one.len() > 1600 + 40, "only {} cells", one.len());
+    // The first step reorders the scrambled cells; divisions disorder them
+    // again and later rebuilds reorder them.
+    assert!(reorders >= 2 && steps_with.len() as u64 == reorders);
+    assert!(steps_with[0] == 0, "the first step did not reorder");
+    assert!(steps_with.iter().any(|&s| s > 150));
+    assert_eq!(no_reorders, 0);
+    // Daughters of reordered cells come after every cell, so the list
+    // still takes divisions in without a rebuild.
+    assert!(
+        patched > 40 && patched + 8 >= spawn_patched,
+        "{patched} patched"
+    );
+    assert!(rebuilds <= spawn_rebuilds + 2, "{rebuilds} rebuilds");
+    // The same run on one thread and on two, bit for bit.
+    assert_eq!(
+        (counts_two, steps_two),
+        ((reorders, rebuilds, patched), steps_with)
+    );
+    assert!(one == two, "one and two threads differ");
+    // Against the cells left in spawn order: the same cells, ids and
+    // growth rates, and the same state up to rounding (sums in another
+    // order).
+    for ((id, a), (id_b, b)) in one.iter().zip(&spawn) {
+        assert_eq!(id, id_b);
+        assert_eq!(a[4], b[4], "cell {id}'s growth rate");
+        for k in 0..4 {
+            let (x, y) = (f64::from_bits(a[k]), f64::from_bits(b[k]));
+            assert!((x - y).abs() < 1e-9, "cell {id}, value {k}: {x} vs {y}");
+        }
+    }
+}
