@@ -698,6 +698,15 @@ pub fn pack_frame_cells(
     }
 }
 
+/// The end of a step is the end of a frame in Bevy's terms: the world's
+/// trackers are cleared, as `App::update` does after each frame. Removal
+/// messages ([`RemovedComponents`]) then last two steps instead of piling
+/// up for the whole run: [`crate::order`] removes a marker from every cell
+/// it moves, which would otherwise keep 16 bytes per move.
+pub fn end_step(world: &mut World) {
+    world.clear_trackers();
+}
+
 /// The engine: resources, the step schedule and the observe schedule.
 pub struct SimulationPlugin {
     /// Total worker threads for the force kernel.
@@ -781,7 +790,9 @@ impl Plugin for SimulationPlugin {
                     (start_divide_timer, divide_cells, stop_divide_timer)
                         .chain()
                         .in_set(SimulationSystems::Divide),
-                    run_observers.in_set(SimulationSystems::Measure),
+                    (run_observers, end_step)
+                        .chain()
+                        .in_set(SimulationSystems::Measure),
                 ),
             )
             .add_systems(

@@ -2,7 +2,8 @@
 //! uniform cell list (grid) over them.
 //!
 //! The packed arrays ([`CellState`]) are in ECS query order, which is
-//! deterministic (spawn order). The grid sorts a copy of the rods by grid
+//! deterministic: spawn order, kept close to the neighbour list's spatial
+//! order by [`crate::order`]. The grid sorts a copy of the rods by grid
 //! cell ([`NeighbourGrid::rods`]) so that the force kernel reads neighbours
 //! from contiguous memory; [`NeighbourGrid::source`] maps each sorted rod back
 //! to its packed index.

@@ -400,6 +400,14 @@ fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them
                 assert_eq!(list.sorted_entities(), state.entity, "step {step}");
             }
         }
+        // The moves' removal messages do not pile up (the end of each
+        // step clears them as a Bevy frame does): at most the last two
+        // steps' worth.
+        let marker = world.component_id::<colony::order::Ordered>();
+        let kept = marker
+            .and_then(|id| world.removed_components().get(id))
+            .map_or(0, |m| m.len());
+        assert!(kept <= 2 * 1800, "{kept} removal messages kept");
         let o = world.resource::<CellOrder>();
         let list = world.resource::<NeighbourList>();
         let counts = (o.reorders, list.rebuilds, list.patched);
