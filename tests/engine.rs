@@ -361,20 +361,17 @@ fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them
     use colony::order::CellOrder;
     let mut registry = registry();
     registry.register::<Scrambled>("scrambled", "test lattice, scrambled");
-    let run = |threads: usize, spatial: bool| {
-        let mut s = Scenario::parse(
-            r#"(
+    let run_with = |threads: usize, spatial: bool, stepper: &str| {
+        let text = r#"(
                 populations: [(name: "A", aspect_ratio: 4)],
                 physics: (division_time: 20),
-                stepper: Euler(dt: 0.005),
+                stepper: STEPPER,
                 stop: (cells: None, time: 1000.0),
                 output: (frame_interval: 1000.0, snapshot_interval: None),
                 plugins: [scrambled(side: 40)],
-            )"#,
-            "test.ron",
-            &registry,
-        )
-        .unwrap();
+            )"#
+        .replace("STEPPER", stepper);
+        let mut s = Scenario::parse(&text, "test.ron", &registry).unwrap();
         s.resolve().unwrap();
         let mut app = build_app(&mut s, threads).unwrap();
         let world = app.world_mut();
@@ -413,6 +410,7 @@ fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them
         let counts = (o.reorders, list.rebuilds, list.patched);
         (cells_by_id(world), counts, reordered_steps)
     };
+    let run = |threads, spatial| run_with(threads, spatial, "Euler(dt: 0.005)");
     let (one, (reorders, rebuilds, patched), steps_with) = run(1, true);
     let (two, counts_two, steps_two) = run(2, true);
     let (spawn, (no_reorders, spawn_rebuilds, spawn_patched), ..) = run(2, false);
@@ -441,6 +439,14 @@ fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them
         ((reorders, rebuilds, patched), steps_with)
     );
     assert!(one == two, "one and two threads differ");
+    // The adaptive stepper, whose power iteration's warm start follows the
+    // reorders: the same on one thread and on two, bit for bit.
+    let rkc = "AdaptiveRkc1(tolerance: 0.01)";
+    let (rkc_one, rkc_counts, rkc_steps) = run_with(1, true, rkc);
+    assert!(rkc_steps.len() >= 2, "adaptive: reorders at {rkc_steps:?}");
+    let (rkc_two, rkc_counts_two, _) = run_with(2, true, rkc);
+    assert_eq!(rkc_counts, rkc_counts_two);
+    assert!(rkc_one == rkc_two, "adaptive: one and two threads differ");
     // Against the cells left in spawn order: the same cells, ids and
     // growth rates, and the same state up to rounding (sums in another
     // order).
