@@ -86,9 +86,6 @@ struct Reference {
     slack: Vec<f64>,
 }
 
-/// Blocks of [`NeighbourList::disorder`].
-pub const ORDER_BLOCKS: usize = 8;
-
 /// Most cells that moved past half the skin that an update lists again on
 /// their own ([`NeighbourList::update`]); more rebuild the list.
 pub const MAX_RELISTED: usize = 8;
@@ -637,22 +634,9 @@ impl NeighbourList {
             .collect()
     }
 
-    /// How far the packed order is from the list's: the fraction of rods
-    /// whose packed index lies in another of [`ORDER_BLOCKS`] equal blocks
-    /// of the cells than their sorted index. A team's threads each take a
-    /// block of both orders, so this is about the fraction of cells a
-    /// thread reads that another wrote; it depends on the cells only, not
-    /// on the number of threads.
-    pub fn disorder(&self) -> f64 {
-        let n = self.source.len();
-        if n == 0 {
-            return 0.0;
-        }
-        let block = |k: usize| k * ORDER_BLOCKS / n;
-        let apart = (self.source.iter().enumerate())
-            .filter(|&(k, &i)| block(k) != block(i as usize))
-            .count();
-        apart as f64 / n as f64
+    /// The packed index of each rod in the list's (sorted) order.
+    pub fn source(&self) -> &[u32] {
+        &self.source
     }
 
     /// Follow a change of the packed order only: `new_of_old[i]` is the
@@ -837,7 +821,8 @@ mod tests {
         let rebuilds = list.rebuilds;
         assert!(list.is_fresh());
         // The cluster is packed in random order: far from the list's.
-        assert!(list.disorder() > 0.5, "disorder {}", list.disorder());
+        let disorder = |list: &NeighbourList| crate::order::disorder(&[500], list.source());
+        assert!(disorder(&list) > 0.5, "disorder {}", disorder(&list));
         // Pack the cells in the list's order, as `crate::order` does.
         let order = list.sorted_entities();
         let old_index = |e: Entity| state.entity.iter().position(|&x| x == e).unwrap();
@@ -858,7 +843,7 @@ mod tests {
             new_of_old[old_index(e)] = j as u32;
         }
         list.renumber(&new_of_old, &sorted);
-        assert_eq!(list.disorder(), 0.0);
+        assert_eq!(disorder(&list), 0.0);
         assert_eq!(list.sorted_entities(), sorted.entity);
         // Valid as it stands, and the same forces bit for bit, cell by cell.
         let mut after = ContactForces::default();

@@ -10,7 +10,7 @@
 //! session 20).
 //!
 //! So after a rebuild of the list from a fresh grid that finds the two
-//! orders far apart ([`NeighbourList::disorder`] above [`MAX_DISORDER`]),
+//! orders far apart ([`disorder`] above [`MAX_DISORDER`]),
 //! [`reorder_cells`] puts the rows of every table in the list's order.
 //! Bevy has no call that reorders a table, but a cell that takes a marker
 //! component ([`Ordered`]) and drops it at once leaves its table for the
@@ -44,12 +44,54 @@ use bevy_ecs::system::SystemState;
 use std::time::Instant;
 
 /// Reorder when more than this fraction of the cells lie in another block
-/// of the packed order than of the list's ([`NeighbourList::disorder`]).
+/// of the packed order than they would after a reorder ([`disorder`]).
 /// Divisions append daughters to the packed order and shift the cells
 /// after their place in the list's; a growing colony passes this after
 /// about n / 70 divisions, about when the list rebuilds for its appended
 /// daughters anyway (n / 64).
 pub const MAX_DISORDER: f64 = 1.0 / 16.0;
+
+/// Blocks of [`disorder`].
+pub const ORDER_BLOCKS: usize = 8;
+
+/// How far the packed order is from the one a reorder would give: the
+/// fraction of cells whose packed index lies in another of
+/// [`ORDER_BLOCKS`] equal blocks of the cells than the index the reorder
+/// would give them. `tables` are the tables' sizes in packed order, and
+/// `source` the packed index of each rod in the list's order: a reorder
+/// sorts each table's rows by the list's order, so with one table the
+/// target is the list's index, and cells of several tables (tracers
+/// without a growth rate have their own) are compared with their places in
+/// their own table. A team's threads each take a block of the cells in
+/// both orders, so this is about the fraction of cells a thread reads that
+/// another wrote; it depends on the cells only, not on the number of
+/// threads.
+pub fn disorder(tables: &[usize], source: &[u32]) -> f64 {
+    let n = source.len();
+    if n == 0 || tables.iter().sum::<usize>() != n {
+        return if n == 0 { 0.0 } else { 1.0 };
+    }
+    let mut starts = Vec::with_capacity(tables.len() + 1);
+    let mut next: Vec<usize> = Vec::with_capacity(tables.len());
+    let mut lo = 0;
+    for &m in tables {
+        starts.push(lo);
+        next.push(lo);
+        lo += m;
+    }
+    starts.push(n);
+    let block = |k: usize| k * ORDER_BLOCKS / n;
+    let mut apart = 0usize;
+    for &i in source {
+        let i = i as usize;
+        // The table of packed index i (the last table starting at or before it).
+        let t = starts.partition_point(|&s| s <= i) - 1;
+        let target = next[t];
+        next[t] += 1;
+        apart += usize::from(block(target) != block(i));
+    }
+    apart as f64 / n as f64
+}
 
 /// Colonies smaller than this are not reordered (their passes run on one
 /// thread, [`crate::parallel::PASS_CHUNK`]).
@@ -102,19 +144,14 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
         && rebuilt
         && world.resource::<SimFailure>().0.is_none()
         && state.len() >= MIN_CELLS
-        && list.is_fresh()
-        && list.disorder() > MAX_DISORDER;
+        && list.is_fresh();
     if !due {
         return;
     }
-    // The packed order is the tables' one after the other.
-    let tables: Vec<usize> = pack
-        .get(world)
-        .expect("the pack query is valid")
-        .contiguous_iter()
-        .expect("the packed components are stored in tables")
-        .map(|t| t.0.len())
-        .collect();
+    let tables = packed_tables(&pack.get(world).expect("the pack query is valid"));
+    if disorder(&tables, list.source()) <= MAX_DISORDER {
+        return;
+    }
     let old = state.entity.clone();
     let moves = plan_moves(&tables, list.rank());
     for &i in &moves {
@@ -154,6 +191,16 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
         .0
         .renumber(&new_of_old);
     world.resource_mut::<StageTimes>().grid += start.elapsed();
+}
+
+/// The sizes of the tables the packed cells come from, in packed order
+/// (the packed order is the tables' rows one table after the other).
+pub fn packed_tables(cells: &PackQuery) -> Vec<usize> {
+    cells
+        .contiguous_iter()
+        .expect("the packed components are stored in tables")
+        .map(|t| t.0.len())
+        .collect()
 }
 
 /// The cells to move to the end of their table, in turn, so that each

@@ -314,14 +314,17 @@ fn a_step_starts_from_the_last_steps_forces_only_when_they_are_a_fresh_evaluatio
     );
 }
 
-/// A test plugin: `side × side` rods of population 0 on a lattice where
-/// each touches its neighbours (rows 0.98 d apart), of lengths between half
-/// and all of the division length (so cells divide from the first steps),
-/// spawned in a scrambled order: the ECS order is far from space order.
+/// A test plugin: `side × side` rods on a lattice where each touches its
+/// neighbours (rows 0.98 d apart), of lengths between half and all of the
+/// division length (so cells divide from the first steps), spawned in a
+/// scrambled order: the ECS order is far from space order. Every
+/// `passive_every`-th cell (if not 0) is of population 1 (passive: no
+/// growth rate, so a table of its own).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct Scrambled {
     side: usize,
+    passive_every: usize,
 }
 
 impl ScenarioPlugin for Scrambled {
@@ -333,7 +336,8 @@ impl ScenarioPlugin for Scrambled {
             let (row, col) = (i / self.side, i % self.side);
             let len = l * (0.5 + 0.49 * ((i as f64 * 0.618_034).fract()));
             let p = DVec2::new(col as f64 * (l + 0.05), row as f64 * 0.98);
-            spawn_root(world, p, 0.0, len, 0)?;
+            let pop = u16::from(self.passive_every > 0 && i.is_multiple_of(self.passive_every));
+            spawn_root(world, p, 0.0, len, pop)?;
         }
         Ok(())
     }
@@ -342,11 +346,18 @@ impl ScenarioPlugin for Scrambled {
 /// Position, angle, length and growth rate of every cell by id.
 fn cells_by_id(world: &mut World) -> Vec<(u64, [u64; 5])> {
     use colony::components::{Length, Orientation};
-    let mut q = world.query::<(&CellId, &Position, &Orientation, &Length, &GrowthRate)>();
+    let mut q = world.query::<(
+        &CellId,
+        &Position,
+        &Orientation,
+        &Length,
+        Option<&GrowthRate>,
+    )>();
     let mut cells: Vec<_> = q
         .iter(world)
         .map(|(id, p, o, l, g)| {
-            let bits = [p.0.x, p.0.y, o.0, l.0, g.0].map(f64::to_bits);
+            let rate = g.map_or(-1.0, |g| g.0);
+            let bits = [p.0.x, p.0.y, o.0, l.0, rate].map(f64::to_bits);
             (id.id, bits)
         })
         .collect();
@@ -363,12 +374,15 @@ fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them
     registry.register::<Scrambled>("scrambled", "test lattice, scrambled");
     let run_with = |threads: usize, spatial: bool, stepper: &str| {
         let text = r#"(
-                populations: [(name: "A", aspect_ratio: 4)],
+                populations: [
+                    (name: "A", aspect_ratio: 4),
+                    (name: "P", aspect_ratio: 4, passive: true),
+                ],
                 physics: (division_time: 20),
                 stepper: STEPPER,
                 stop: (cells: None, time: 1000.0),
                 output: (frame_interval: 1000.0, snapshot_interval: None),
-                plugins: [scrambled(side: 40)],
+                plugins: [scrambled(side: 40, passive_every: 9)],
             )"#
         .replace("STEPPER", stepper);
         let mut s = Scenario::parse(&text, "test.ron", &registry).unwrap();
@@ -390,11 +404,27 @@ fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them
             }
             if world.resource::<CellOrder>().reorders > reorders {
                 reordered_steps.push(step);
-                // The tables, and so the packed cells, are in the list's order.
+                // Each table's rows, and so the packed cells (as of this
+                // step's start: daughters of its divisions come after), are
+                // in the list's order: one table's cells (the growing or the
+                // passive ones), then the other's.
                 let list = world.resource::<NeighbourList>();
                 let state = world.resource::<CellState>();
-                assert_eq!(list.disorder(), 0.0, "step {step}");
-                assert_eq!(list.sorted_entities(), state.entity, "step {step}");
+                let grows = |e: &Entity| world.get::<GrowthRate>(*e).is_some();
+                let first = grows(&state.entity[0]);
+                let split = state.entity.iter().position(|e| grows(e) != first).unwrap();
+                assert!(state.entity[split..].iter().all(|e| grows(e) != first));
+                let tables = [split, state.len() - split];
+                assert_eq!(
+                    colony::order::disorder(&tables, list.source()),
+                    0.0,
+                    "step {step}"
+                );
+                let (head, tail): (Vec<Entity>, Vec<Entity>) = list
+                    .sorted_entities()
+                    .into_iter()
+                    .partition(|e| grows(e) == first);
+                assert_eq!([head, tail].concat(), state.entity, "step {step}");
             }
         }
         // The moves' removal messages do not pile up (the end of each
