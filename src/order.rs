@@ -93,8 +93,9 @@ pub fn disorder(tables: &[usize], source: &[u32]) -> f64 {
     apart as f64 / n as f64
 }
 
-/// Colonies smaller than this are not reordered (their passes run on one
-/// thread, [`crate::parallel::PASS_CHUNK`]).
+/// Colonies smaller than this are not reordered: their cells fit in a
+/// core's cache, and the passes split them into few ranges
+/// ([`crate::parallel::PASS_CHUNK`]).
 pub const MIN_CELLS: usize = 1024;
 
 /// The marker a cell takes and drops at once to move to the end of its
@@ -150,6 +151,7 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
     }
     let tables = packed_tables(&pack.get(world).expect("the pack query is valid"));
     if disorder(&tables, list.source()) <= MAX_DISORDER {
+        world.resource_mut::<StageTimes>().grid += start.elapsed();
         return;
     }
     let old = state.entity.clone();

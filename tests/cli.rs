@@ -1917,6 +1917,42 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
         "-q bench printed: {}",
         String::from_utf8_lossy(&quiet.stderr)
     );
+    // Both orders of the cells' rows, one row each, labelled.
+    let orders = colony([
+        "-q",
+        "bench",
+        "--cells",
+        "60",
+        "--threads",
+        "1",
+        "--min-steps",
+        "2",
+        "--min-seconds",
+        "0",
+        "--cell-order",
+        "spatial,spawn",
+    ]);
+    assert_success(&orders, "colony bench --cell-order spatial,spawn");
+    let text = String::from_utf8(orders.stdout).unwrap();
+    let labels: Vec<(String, u64)> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let r: Vec<&str> = l.split(',').collect();
+            (
+                r[col("cell_order")].to_string(),
+                r[col("reorders")].parse().unwrap(),
+            )
+        })
+        .collect();
+    // 60 cells are below the size the engine reorders from.
+    assert_eq!(
+        labels,
+        [("spatial".to_string(), 0), ("spawn".to_string(), 0)],
+        "{text}"
+    );
+    let o = colony(["bench", "--cells", "60", "--cell-order", "sideways"]);
+    assert_input_error(&o, &["--cell-order", "sideways"]);
     for bad in [
         "euler",
         "euler:0.005:1e-2",
