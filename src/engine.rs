@@ -236,21 +236,41 @@ type PackTable<'a> = (
     &'a [Population],
 );
 
-/// Pack every cell into `state`, in ECS query order: table by table, each
-/// cut into ranges of [`PASS_CHUNK`] cells that `pool`'s threads copy (from
-/// 512 cells, see [`pool_for`]). With `compare`, returns whether every
-/// cell's entity, position, angle and length were already in `state`, bit
-/// for bit (otherwise false).
+/// The packed order of tables: those without a growth rate (passive
+/// cells) first, then the growing ones, each group in ECS query order.
+/// Daughters are spawned at the end of their mother's table, so with one
+/// table of growing cells (every shipped scenario) they come after every
+/// packed cell, as the neighbour list's division patch needs
+/// ([`NeighbourList::note_divisions`]). `grows` says whether a table's
+/// cells have a growth rate.
+pub fn packed_table_order(grows: impl IntoIterator<Item = bool>) -> Vec<usize> {
+    let mut order: Vec<(bool, usize)> = grows.into_iter().zip(0..).collect();
+    order.sort_by_key(|&(g, _)| g);
+    order.into_iter().map(|(_, t)| t).collect()
+}
+
+/// Pack every cell into `state`, table by table in [`packed_table_order`]
+/// (each table in row order), each cut into ranges of [`PASS_CHUNK`]
+/// cells that `pool`'s threads copy (from 512 cells, see [`pool_for`]).
+/// With `compare`, returns whether every cell's entity, position, angle
+/// and length were already in `state`, bit for bit (otherwise false).
 pub fn pack_cells(
     cells: &PackQuery,
     state: &mut CellState,
     pool: Option<&Team>,
     compare: bool,
 ) -> bool {
-    let tables: Vec<PackTable> = cells
+    let mut tables: Vec<Option<PackTable>> = cells
         .contiguous_iter()
         .expect("the packed components are stored in tables")
+        .map(Some)
         .collect();
+    let order = packed_table_order(
+        tables
+            .iter()
+            .map(|t| t.as_ref().is_some_and(|t| t.4.is_some())),
+    );
+    let tables: Vec<PackTable> = order.into_iter().filter_map(|t| tables[t].take()).collect();
     let n = tables.iter().map(|t| t.0.len()).sum();
     let compare = compare && state.len() == n;
     state.resize(n);
@@ -346,7 +366,8 @@ pub struct CarriedForces {
     spare: ContactForces,
 }
 
-/// The query [`integrate_cells`] writes the stepped state back through.
+/// The query [`integrate_cells`] writes the stepped state back through
+/// (the growth rate only to put the tables in the packed order).
 type WriteBackQuery<'w, 's> = Query<
     'w,
     's,
@@ -355,14 +376,16 @@ type WriteBackQuery<'w, 's> = Query<
         &'static mut Position,
         &'static mut Orientation,
         &'static mut Length,
+        Option<&'static GrowthRate>,
     ),
 >;
 
 /// Write the positions, angles and lengths of `state` back to the cells.
-/// The query visits cells in the order they were packed, so this copies
-/// ranges of cells (on `pool`'s threads from 512 cells), each range after
-/// checking that its entities are the packed ones; a mismatch (never
-/// expected) falls back to lookups for every cell.
+/// The tables, taken in [`packed_table_order`], hold the cells in the
+/// order they were packed, so this copies ranges of cells (on `pool`'s
+/// threads from 512 cells), each range after checking that its entities
+/// are the packed ones; a mismatch (never expected) falls back to lookups
+/// for every cell.
 fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>) {
     let packed: usize = cells
         .contiguous_iter()
@@ -371,12 +394,19 @@ fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>
         .sum();
     let mut in_order = packed == state.len();
     if in_order {
-        let mut items = Vec::new();
-        let mut from = 0;
-        for (entity, pos, theta, len) in cells
+        let mut tables: Vec<_> = cells
             .contiguous_iter_mut()
             .expect("the stepped components are stored in tables")
-        {
+            .map(Some)
+            .collect();
+        let order = packed_table_order(
+            tables
+                .iter()
+                .map(|t| t.as_ref().is_some_and(|t| t.4.is_some())),
+        );
+        let mut items = Vec::new();
+        let mut from = 0;
+        for (entity, pos, theta, len, _) in order.into_iter().filter_map(|t| tables[t].take()) {
             // `split` marks the components changed, as writing through `Mut` does.
             let (pos, theta, len) = (
                 ContiguousMut::split(pos).0,
@@ -418,7 +448,7 @@ fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>
     }
     if !in_order {
         for i in 0..state.len() {
-            if let Ok((_, mut p, mut o, mut l)) = cells.get_mut(state.entity[i]) {
+            if let Ok((_, mut p, mut o, mut l, _)) = cells.get_mut(state.entity[i]) {
                 p.0 = state.pos[i];
                 o.0 = state.theta[i];
                 l.0 = state.len[i];

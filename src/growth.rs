@@ -236,6 +236,7 @@ pub fn divide_cells(
     mut count: ResMut<crate::engine::CellCount>,
     mut divisions: ResMut<crate::neighbour_list::NewDivisions>,
     workers: Res<crate::engine::Workers>,
+    packed: Res<crate::neighbours::CellState>,
 ) {
     // A failed step did not advance the cells; nothing divides in it.
     if failure.0.is_some() {
@@ -257,6 +258,10 @@ pub fn divide_cells(
         }
         index += entity.len();
     }
+    // The packed order puts the cells without a growth rate first
+    // (`crate::engine::packed_table_order`): the growing cells' packed
+    // indices start after them.
+    let offset = packed.len().saturating_sub(index);
     let pool = crate::mechanics::pool_for(workers.pool.as_ref(), index);
     let due: Vec<(usize, Entity)> = map_items(pool, ranges, |(from, entity, len, pop)| {
         let mut due = Vec::new();
@@ -319,7 +324,7 @@ pub fn divide_cells(
             .id();
         divisions.0.push(crate::neighbour_list::Division {
             mother: entity,
-            mother_hint: index,
+            mother_hint: offset + index,
             daughter,
         });
         count.0 += 1;

@@ -105,7 +105,8 @@ pub struct Division {
     /// The mother, which is the first daughter now.
     pub mother: Entity,
     /// Where the mother probably is in the packed order (her index in the
-    /// dividing stage's query; checked, and searched for if wrong).
+    /// dividing stage's query, after the cells without a growth rate;
+    /// checked, and searched for if wrong).
     pub mother_hint: usize,
     /// The second daughter, spawned after every cell the list knows.
     pub daughter: Entity,

@@ -196,12 +196,17 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
 }
 
 /// The sizes of the tables the packed cells come from, in packed order
-/// (the packed order is the tables' rows one table after the other).
+/// (the tables' rows one table after the other, the tables in
+/// [`crate::engine::packed_table_order`]).
 pub fn packed_tables(cells: &PackQuery) -> Vec<usize> {
-    cells
+    let tables: Vec<(usize, bool)> = cells
         .contiguous_iter()
         .expect("the packed components are stored in tables")
-        .map(|t| t.0.len())
+        .map(|t| (t.0.len(), t.4.is_some()))
+        .collect();
+    crate::engine::packed_table_order(tables.iter().map(|t| t.1))
+        .into_iter()
+        .map(|t| tables[t].0)
         .collect()
 }
 

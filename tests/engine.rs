@@ -489,3 +489,41 @@ fn cells_kept_in_the_lists_order_change_no_step_and_no_thread_count_changes_them
         }
     }
 }
+
+#[test]
+fn divisions_beside_passive_cells_placed_after_them_need_no_rebuild() {
+    // Tracers placed after the growing cells have a table created after
+    // theirs; the packing puts the tracers' table first anyway, so the
+    // daughters still come after every packed cell and the list takes
+    // the divisions in. (It rebuilt at every division before.)
+    let mut s = scenario(
+        r#"(
+            populations: [
+                (name: "A", aspect_ratio: 4),
+                (name: "P", aspect_ratio: 6, passive: true),
+            ],
+            stepper: AdaptiveRkc1(tolerance: 0.01),
+            physics: (division_time: 300),
+            stop: (cells: 400, time: 100000.0),
+            output: (frame_interval: 100000.0, snapshot_interval: None),
+            plugins: [droplet(counts: {"A": 30}), tracer_ring(population: "P")],
+        )"#,
+    );
+    let mut app = build_app(&mut s, 2).unwrap();
+    let world = app.world_mut();
+    let start = world.resource::<colony::engine::CellCount>().0;
+    while world.resource::<colony::engine::CellCount>().0 < 400 {
+        world.run_schedule(SimStep);
+        if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+            panic!("simulation failure: {e}");
+        }
+    }
+    let divisions = (world.resource::<colony::engine::CellCount>().0 - start) as u64;
+    let list = world.resource::<colony::neighbour_list::NeighbourList>();
+    assert!(
+        list.patched * 2 > divisions && list.rebuilds < divisions,
+        "{divisions} divisions: {} taken in, {} rebuilds",
+        list.patched,
+        list.rebuilds
+    );
+}
