@@ -236,20 +236,24 @@ type PackTable<'a> = (
     &'a [Population],
 );
 
-/// The packed order of tables: those without a growth rate (passive
+/// `tables` (in ECS query order) in the packed order: those without a growth rate (passive
 /// cells) first, then the growing ones, each group in ECS query order.
 /// Daughters are spawned at the end of their mother's table, so with one
 /// table of growing cells (every shipped scenario) they come after every
 /// packed cell, as the neighbour list's division patch needs
 /// ([`NeighbourList::note_divisions`]). `grows` says whether a table's
 /// cells have a growth rate.
-pub fn packed_table_order(grows: impl IntoIterator<Item = bool>) -> Vec<usize> {
-    let mut order: Vec<(bool, usize)> = grows.into_iter().zip(0..).collect();
-    order.sort_by_key(|&(g, _)| g);
-    order.into_iter().map(|(_, t)| t).collect()
+pub fn in_packed_order<T>(
+    tables: impl IntoIterator<Item = T>,
+    grows: impl Fn(&T) -> bool,
+) -> Vec<T> {
+    let mut tables: Vec<T> = tables.into_iter().collect();
+    // A stable sort: each group stays in ECS query order.
+    tables.sort_by_key(|t| grows(t));
+    tables
 }
 
-/// Pack every cell into `state`, table by table in [`packed_table_order`]
+/// Pack every cell into `state`, table by table in [`in_packed_order`]
 /// (each table in row order), each cut into ranges of [`PASS_CHUNK`]
 /// cells that `pool`'s threads copy (from 512 cells, see [`pool_for`]).
 /// With `compare`, returns whether every cell's entity, position, angle
@@ -260,17 +264,12 @@ pub fn pack_cells(
     pool: Option<&Team>,
     compare: bool,
 ) -> bool {
-    let mut tables: Vec<Option<PackTable>> = cells
-        .contiguous_iter()
-        .expect("the packed components are stored in tables")
-        .map(Some)
-        .collect();
-    let order = packed_table_order(
-        tables
-            .iter()
-            .map(|t| t.as_ref().is_some_and(|t| t.4.is_some())),
+    let tables: Vec<PackTable> = in_packed_order(
+        cells
+            .contiguous_iter()
+            .expect("the packed components are stored in tables"),
+        |t| t.4.is_some(),
     );
-    let tables: Vec<PackTable> = order.into_iter().filter_map(|t| tables[t].take()).collect();
     let n = tables.iter().map(|t| t.0.len()).sum();
     let compare = compare && state.len() == n;
     state.resize(n);
@@ -381,7 +380,7 @@ type WriteBackQuery<'w, 's> = Query<
 >;
 
 /// Write the positions, angles and lengths of `state` back to the cells.
-/// The tables, taken in [`packed_table_order`], hold the cells in the
+/// The tables, taken in [`in_packed_order`], hold the cells in the
 /// order they were packed, so this copies ranges of cells (on `pool`'s
 /// threads from 512 cells), each range after checking that its entities
 /// are the packed ones; a mismatch (never expected) falls back to lookups
@@ -394,19 +393,15 @@ fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>
         .sum();
     let mut in_order = packed == state.len();
     if in_order {
-        let mut tables: Vec<_> = cells
-            .contiguous_iter_mut()
-            .expect("the stepped components are stored in tables")
-            .map(Some)
-            .collect();
-        let order = packed_table_order(
-            tables
-                .iter()
-                .map(|t| t.as_ref().is_some_and(|t| t.4.is_some())),
+        let tables = in_packed_order(
+            cells
+                .contiguous_iter_mut()
+                .expect("the stepped components are stored in tables"),
+            |t| t.4.is_some(),
         );
         let mut items = Vec::new();
         let mut from = 0;
-        for (entity, pos, theta, len, _) in order.into_iter().filter_map(|t| tables[t].take()) {
+        for (entity, pos, theta, len, _) in tables {
             // `split` marks the components changed, as writing through `Mut` does.
             let (pos, theta, len) = (
                 ContiguousMut::split(pos).0,

@@ -259,7 +259,7 @@ pub fn divide_cells(
         index += entity.len();
     }
     // The packed order puts the cells without a growth rate first
-    // (`crate::engine::packed_table_order`): the growing cells' packed
+    // (`crate::engine::in_packed_order`): the growing cells' packed
     // indices start after them.
     let offset = packed.len().saturating_sub(index);
     let pool = crate::mechanics::pool_for(workers.pool.as_ref(), index);

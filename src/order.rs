@@ -34,7 +34,7 @@
 //! The decision depends on the cells only, so a run is still the same on
 //! any number of threads.
 
-use crate::engine::{PackQuery, StageTimes, Workers, pack_cells};
+use crate::engine::{PackQuery, StageTimes, Workers, in_packed_order, pack_cells};
 use crate::growth::SimFailure;
 use crate::integrate::ActiveStepper;
 use crate::neighbour_list::NeighbourList;
@@ -113,8 +113,6 @@ pub struct CellOrder {
     seen_rebuilds: u64,
     /// Reorders so far.
     pub reorders: u64,
-    /// Cells moved to the end of their table so far.
-    pub moves: u64,
 }
 
 impl Default for CellOrder {
@@ -123,7 +121,6 @@ impl Default for CellOrder {
             spatial: true,
             seen_rebuilds: 0,
             reorders: 0,
-            moves: 0,
         }
     }
 }
@@ -163,7 +160,6 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
     }
     let mut o = world.resource_mut::<CellOrder>();
     o.reorders += 1;
-    o.moves += moves.len() as u64;
     // The packed state in the new order, and where each cell went.
     world.resource_scope(|world, mut state: Mut<CellState>| {
         let cells = pack.get(world).expect("the pack query is valid");
@@ -197,17 +193,15 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
 
 /// The sizes of the tables the packed cells come from, in packed order
 /// (the tables' rows one table after the other, the tables in
-/// [`crate::engine::packed_table_order`]).
+/// [`crate::engine::in_packed_order`]).
 pub fn packed_tables(cells: &PackQuery) -> Vec<usize> {
-    let tables: Vec<(usize, bool)> = cells
-        .contiguous_iter()
-        .expect("the packed components are stored in tables")
-        .map(|t| (t.0.len(), t.4.is_some()))
-        .collect();
-    crate::engine::packed_table_order(tables.iter().map(|t| t.1))
-        .into_iter()
-        .map(|t| tables[t].0)
-        .collect()
+    let tables = in_packed_order(
+        cells
+            .contiguous_iter()
+            .expect("the packed components are stored in tables"),
+        |t| t.4.is_some(),
+    );
+    tables.iter().map(|t| t.0.len()).collect()
 }
 
 /// The cells to move to the end of their table, in turn, so that each
