@@ -260,8 +260,9 @@ fn work(shared: &Shared, me: usize) {
 /// starts on its own range (the same one every pass, so the cells it had
 /// last pass are still in its core's cache), taking items one at a time
 /// from the front. A thread that finishes its range takes items from the
-/// backs of the others', so a thread that the machine descheduled holds up
-/// at most one item. Each item's result is its own, so any reduction the
+/// backs of the others' (all but the last, which is left to a thread
+/// that has started on its range: see [`Range::take`]), so a thread that
+/// the machine descheduled holds up at most two items. Each item's result is its own, so any reduction the
 /// caller does over them is the same for one thread or many.
 pub fn map_items<T: Send, R: Send>(
     team: Option<&Team>,
@@ -306,6 +307,8 @@ pub fn map_items<T: Send, R: Send>(
 struct Range {
     /// `back << 32 | front`.
     bounds: AtomicU64,
+    /// The range's first item.
+    first: u64,
 }
 
 impl Range {
@@ -316,15 +319,22 @@ impl Range {
         );
         Self {
             bounds: AtomicU64::new(u64::from(back) << 32 | u64::from(front)),
+            first: u64::from(front),
         }
     }
 
-    /// The next item from the front (or the back), if any is left.
+    /// The next item from the front (or the back), if any is left. From
+    /// the back, the last item is left to the range's own thread once
+    /// that thread has started on the range: it is at work on an item of
+    /// its own and takes the last one next, and the cells of an item taken
+    /// from it would be in the other core's cache in the next pass
+    /// (taking one item of a step's 13 from the back in nearly every pass
+    /// kept 8–13 % of each pass's cells moving between the cores).
     fn take(&self, front: bool) -> Option<usize> {
         let mut bounds = self.bounds.load(Ordering::Relaxed);
         loop {
             let (lo, hi) = (bounds & u64::from(u32::MAX), bounds >> 32);
-            if lo >= hi {
+            if lo >= hi || !front && hi - lo < 2 && lo != self.first {
                 return None;
             }
             let (next, item) = if front {
@@ -493,6 +503,23 @@ mod tests {
             assert!(ordered, "thread {t}");
         }
         assert_eq!(Range::new(5, 5).take(true), None);
+    }
+
+    #[test]
+    fn the_last_item_is_left_to_a_range_whose_thread_has_started_on_it() {
+        // Its thread has not started: the others may take it all (that
+        // thread may never join the pass).
+        let untouched = Range::new(4, 6);
+        assert_eq!(untouched.take(false), Some(5));
+        assert_eq!(untouched.take(false), Some(4));
+        assert_eq!(untouched.take(false), None);
+        // Once it has, the others leave it its last item.
+        let started = Range::new(4, 7);
+        assert_eq!(started.take(true), Some(4));
+        assert_eq!(started.take(false), Some(6));
+        assert_eq!(started.take(false), None);
+        assert_eq!(started.take(true), Some(5));
+        assert_eq!(started.take(true), None);
     }
 
     #[test]
