@@ -399,31 +399,53 @@ fn write_back(cells: &mut WriteBackQuery, state: &CellState, pool: Option<&Team>
                 .expect("the stepped components are stored in tables"),
             |t| t.4.is_some(),
         );
+        // Change detection as `ContiguousMut::split` does it (every cell
+        // changed now), but each range's ticks set with its values on
+        // the team: `split` marks a whole column on this thread.
+        let mut columns = Vec::new();
+        for (entity, pos, theta, len, _) in tables {
+            let (pos, pos_ticks) = ContiguousMut::bypass_change_detection_split(pos);
+            let (theta, theta_ticks) = ContiguousMut::bypass_change_detection_split(theta);
+            let (len, len_ticks) = ContiguousMut::bypass_change_detection_split(len);
+            columns.push((entity, pos, theta, len, [pos_ticks, theta_ticks, len_ticks]));
+        }
         let mut items = Vec::new();
         let mut from = 0;
-        for (entity, pos, theta, len, _) in tables {
-            // `split` marks the components changed, as writing through `Mut` does.
-            let (pos, theta, len) = (
-                ContiguousMut::split(pos).0,
-                ContiguousMut::split(theta).0,
-                ContiguousMut::split(len).0,
-            );
-            for (((entity, pos), theta), len) in entity
+        for (entity, pos, theta, len, ticks) in &mut columns {
+            let now = ticks[0].this_run();
+            for t in ticks.iter_mut() {
+                // The column's summary tick (no cell's: the range is empty).
+                t.reborrow().slice(0..0).mark_all_as_changed();
+                if let Some(by) = t.changed_by_mut().into_option() {
+                    by.fill(std::panic::Location::caller());
+                }
+            }
+            let [pos_ticks, theta_ticks, len_ticks] = ticks;
+            for (((((entity, pos), theta), len), pos_ticks), (theta_ticks, len_ticks)) in entity
                 .chunks(PASS_CHUNK)
                 .zip(pos.chunks_mut(PASS_CHUNK))
                 .zip(theta.chunks_mut(PASS_CHUNK))
                 .zip(len.chunks_mut(PASS_CHUNK))
+                .zip(pos_ticks.changed_mut().chunks_mut(PASS_CHUNK))
+                .zip(
+                    (theta_ticks.changed_mut().chunks_mut(PASS_CHUNK))
+                        .zip(len_ticks.changed_mut().chunks_mut(PASS_CHUNK)),
+                )
             {
                 let size = pos.len();
-                items.push((from, entity, pos, theta, len));
+                let ticks = [pos_ticks, theta_ticks, len_ticks];
+                items.push((from, entity, pos, theta, len, ticks, now));
                 from += size;
             }
         }
         let same = map_items(
             pool_for(pool, packed),
             items,
-            |(from, entity, pos, theta, len)| {
+            |(from, entity, pos, theta, len, ticks, now)| {
                 let range = from..from + pos.len();
+                for t in ticks {
+                    t.fill(now);
+                }
                 if state.entity[range.clone()] != *entity {
                     return false;
                 }
@@ -616,7 +638,11 @@ pub fn integrate_cells(
             report.dt
         )
     };
-    if let Some(i) = first_non_finite(&state, workers.pool.as_ref()) {
+    let checked = report.checked_finite;
+    if let Some(i) = (!checked)
+        .then(|| first_non_finite(&state, workers.pool.as_ref()))
+        .flatten()
+    {
         failure.0 = Some(remedy(format!(
             "cell {i}'s position, angle or length became non-finite"
         )));

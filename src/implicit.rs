@@ -725,6 +725,7 @@ impl Stepper for BackwardEuler {
                     rejected,
                     max_move,
                     forces_at_end: false,
+                    checked_finite: false,
                 });
             }
             // A fixed step is accepted whenever Newton converged (a move past

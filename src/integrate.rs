@@ -231,6 +231,10 @@ pub struct StepReport {
     /// starts from those forces if nothing changed the cells in between
     /// (see [`Dynamics::take_scratch`]).
     pub forces_at_end: bool,
+    /// Whether the step found every position, angle and length it wrote
+    /// finite (forward Euler checks in its update's pass); the engine checks
+    /// the result itself otherwise, before writing it back.
+    pub checked_finite: bool,
 }
 
 /// A time-stepping method. Implementations advance `state` in place.
@@ -282,7 +286,8 @@ impl Default for ForwardEuler {
 }
 
 /// Advance `state` by `dt` along the rates given by `forces` (one Euler
-/// update); returns the largest move of a rod's outline ([`outline_move`]).
+/// update); returns the largest move of a rod's outline ([`outline_move`]),
+/// or infinity if some position, angle or length it wrote is not finite.
 pub fn euler_update(
     state: &mut CellState,
     dynamics: &Dynamics<'_>,
@@ -309,7 +314,8 @@ pub fn euler_update(
 }
 
 /// [`euler_update`] on one range of cells (all slices of one length, cut
-/// so the loop has no bounds checks and vectorizes); the largest move.
+/// so the loop has no bounds checks and vectorizes); the largest move, or
+/// infinity for a non-finite result.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn euler_cells(
@@ -325,14 +331,21 @@ fn euler_cells(
 ) -> f64 {
     let n = pos.len();
     let (theta, len, rate, f, t) = (&mut theta[..n], &mut len[..n], &rate[..n], &f[..n], &t[..n]);
-    largest_of(n, |i| {
-        let (v, w) = motion(f[i], t[i], len[i], friction);
-        let moved = dt * outline_move(v.length(), w, len[i], width);
-        pos[i] += dt * v;
-        theta[i] += dt * w;
-        len[i] += dt * rate[i];
-        moved
-    })
+    largest_of(
+        n,
+        #[inline(always)]
+        |i| {
+            let (v, w) = motion(f[i], t[i], len[i], friction);
+            let moved = dt * outline_move(v.length(), w, len[i], width);
+            let (p, th, l) = (pos[i] + dt * v, theta[i] + dt * w, len[i] + dt * rate[i]);
+            (pos[i], theta[i], len[i]) = (p, th, l);
+            // The sum of the new values is NaN or infinite if one of them
+            // is (or, harmlessly, if it overflows: the engine then looks and
+            // finds every value finite).
+            let s = p.x + p.y + th + l;
+            if s.is_finite() { moved } else { f64::INFINITY }
+        },
+    )
 }
 
 /// The largest of `cell(i)` over `0..n` (0 for none; NaNs are dropped, as
@@ -383,6 +396,7 @@ impl Stepper for ForwardEuler {
             rejected: 0,
             max_move,
             forces_at_end: false,
+            checked_finite: max_move.is_finite(),
         })
     }
 }
@@ -459,6 +473,7 @@ impl Stepper for Heun {
             rejected: 0,
             max_move,
             forces_at_end: false,
+            checked_finite: false,
         })
     }
 }
@@ -555,6 +570,7 @@ impl Stepper for AdaptiveHeun {
                     rejected,
                     max_move: report.max_move,
                     forces_at_end: false,
+                    checked_finite: false,
                 });
             }
             rejected += 1;
@@ -987,6 +1003,7 @@ impl Stepper for Rkc {
             rejected: 0,
             max_move,
             forces_at_end: false,
+            checked_finite: false,
         })
     }
 }
@@ -1422,6 +1439,7 @@ impl Stepper for AdaptiveRkc {
                     rejected,
                     max_move,
                     forces_at_end: true,
+                    checked_finite: false,
                 });
             }
             rejected += 1;
@@ -1642,6 +1660,39 @@ mod tests {
     }
 
     #[test]
+    fn euler_reports_a_non_finite_result_so_the_engine_looks_for_it() {
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let stepped = |bad: Option<(usize, f64)>| {
+            let mut state = relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0);
+            state.rate.fill(1e-3);
+            if let Some((i, rate)) = bad {
+                state.rate[i] = rate;
+            }
+            let mut grid = crate::neighbours::NeighbourGrid::default();
+            grid.rebuild(&state, 1.0).unwrap();
+            let mut forces = ContactForces::default();
+            forces.compute(&grid, &law, None);
+            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+            let r = ForwardEuler { dt: 0.005 }
+                .step(&mut state, &mut dynamics, f64::INFINITY)
+                .unwrap();
+            (r, state)
+        };
+        let (fine, state) = stepped(None);
+        assert!(fine.checked_finite && fine.max_move > 0.0 && fine.max_move < 0.1);
+        assert!((0..state.len()).all(|i| state.is_finite_at(i)));
+        for rate in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let (r, state) = stepped(Some((7, rate)));
+            assert!(
+                !r.checked_finite && r.max_move == f64::INFINITY,
+                "{rate}: {r:?}"
+            );
+            assert!(!state.is_finite_at(7) && (0..7).all(|i| state.is_finite_at(i)));
+        }
+    }
+
+    #[test]
     fn euler_is_first_order_and_heun_second_order() {
         let t_end = 0.02;
         let reference = relax(&mut Heun::new(1e-5), 1e-5, t_end);
@@ -1784,6 +1835,7 @@ mod tests {
                 rejected: 0,
                 max_move,
                 forces_at_end: false,
+                checked_finite: false,
             })
         }
     }

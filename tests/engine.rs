@@ -527,3 +527,92 @@ fn divisions_beside_passive_cells_placed_after_them_need_no_rebuild() {
         list.rebuilds
     );
 }
+
+/// Cells whose position, angle and length a system after the integration
+/// sees changed, per step, and the cells there are.
+#[derive(Resource, Default)]
+struct ChangedSeen(Vec<[usize; 4]>);
+
+fn count_changed(
+    pos: Query<(), Changed<Position>>,
+    theta: Query<(), Changed<colony::components::Orientation>>,
+    len: Query<(), Changed<colony::components::Length>>,
+    all: Query<(), With<Position>>,
+    mut seen: ResMut<ChangedSeen>,
+) {
+    seen.0
+        .push([pos.count(), theta.count(), len.count(), all.count()]);
+}
+
+#[test]
+fn every_stepped_cell_is_changed_for_the_systems_after_the_integration() {
+    use colony::engine::SimulationSystems;
+    let mut registry = registry();
+    registry.register::<Scrambled>("scrambled", "test lattice, scrambled");
+    for threads in [1, 2] {
+        // Two tables (the passive cells), each more than one range of
+        // the write-back's passes.
+        let text = r#"(
+                populations: [
+                    (name: "A", aspect_ratio: 4),
+                    (name: "P", aspect_ratio: 4, passive: true),
+                ],
+                physics: (division_time: 20),
+                stop: (cells: None, time: 1000.0),
+                output: (frame_interval: 1000.0, snapshot_interval: None),
+                plugins: [scrambled(side: 80, passive_every: 3)],
+            )"#;
+        let mut s = Scenario::parse(text, "test.ron", &registry).unwrap();
+        s.resolve().unwrap();
+        let mut app = build_app(&mut s, threads).unwrap();
+        app.init_resource::<ChangedSeen>().add_systems(
+            SimStep,
+            count_changed
+                .after(SimulationSystems::Integrate)
+                .before(SimulationSystems::Divide),
+        );
+        let world = app.world_mut();
+        for _ in 0..5 {
+            world.run_schedule(SimStep);
+        }
+        let seen = &world.resource::<ChangedSeen>().0;
+        assert_eq!(seen.len(), 5);
+        for counts in seen {
+            assert_eq!(counts[3], 6400, "{counts:?}");
+            assert!(
+                counts.iter().all(|&c| c == counts[3]),
+                "{threads} threads: {counts:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_non_finite_growth_rate_stops_the_run_before_the_write_back() {
+    use colony::components::Length;
+    let mut s = scenario(
+        r#"(
+            populations: [(name: "A", aspect_ratio: 4)],
+            stop: (cells: None, time: 1000.0),
+            output: (frame_interval: 1000.0, snapshot_interval: None),
+            plugins: [lattice(side: 30, spacing: 3.0)],
+        )"#,
+    );
+    for threads in [1, 2] {
+        let mut app = build_app(&mut s, threads).unwrap();
+        let world = app.world_mut();
+        world.run_schedule(SimStep);
+        let mut q = world.query::<(&mut GrowthRate, &Length)>();
+        let (mut rate, len) = q.iter_mut(world).nth(700).unwrap();
+        let before = len.0;
+        rate.0 = f64::NAN;
+        world.run_schedule(SimStep);
+        let failure = world.resource::<colony::growth::SimFailure>().0.clone();
+        let message = failure.expect("the step did not fail");
+        assert!(message.contains("became non-finite"), "{message}");
+        let mut q = world.query::<(&GrowthRate, &Length)>();
+        let (_, len) = q.iter(world).nth(700).unwrap();
+        assert_eq!(len.0, before, "the failed step was written back");
+        assert!(q.iter(world).all(|(_, l)| l.0.is_finite()));
+    }
+}
