@@ -262,8 +262,9 @@ fn work(shared: &Shared, me: usize) {
 /// from the front. A thread that finishes its range takes items from the
 /// backs of the others' (all but the last, which is left to a thread
 /// that has started on its range: see [`Range::take`]), so a thread that
-/// the machine descheduled holds up at most two items. Each item's result is its own, so any reduction the
-/// caller does over them is the same for one thread or many.
+/// the machine descheduled holds up at most two items. Each item's result
+/// is its own, so any reduction the caller does over them is the same for
+/// one thread or many.
 pub fn map_items<T: Send, R: Send>(
     team: Option<&Team>,
     items: impl IntoIterator<Item = T>,
