@@ -638,10 +638,8 @@ pub fn integrate_cells(
             report.dt
         )
     };
-    let checked = report.checked_finite;
-    if let Some(i) = (!checked)
-        .then(|| first_non_finite(&state, workers.pool.as_ref()))
-        .flatten()
+    if !report.checked_finite
+        && let Some(i) = first_non_finite(&state, workers.pool.as_ref())
     {
         failure.0 = Some(remedy(format!(
             "cell {i}'s position, angle or length became non-finite"

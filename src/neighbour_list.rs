@@ -650,18 +650,15 @@ impl NeighbourList {
             n == self.entities.len() && n == state.len() && self.pending.is_empty(),
             "renumber: the list is not the state's"
         );
-        let mut old_of_new = vec![0u32; n];
-        for (i, &j) in new_of_old.iter().enumerate() {
-            old_of_new[j as usize] = i as u32;
-        }
-        let permute = |v: &mut Vec<f64>| {
+        let old_of_new = crate::mechanics::ranks_of(new_of_old);
+        fn permute<T: Copy>(v: &mut Vec<T>, old_of_new: &[u32]) {
             *v = old_of_new.iter().map(|&i| v[i as usize]).collect();
-        };
+        }
         let r = &mut self.reference;
-        r.pos = old_of_new.iter().map(|&i| r.pos[i as usize]).collect();
-        permute(&mut r.theta);
-        permute(&mut r.len);
-        permute(&mut r.slack);
+        permute(&mut r.pos, &old_of_new);
+        permute(&mut r.theta, &old_of_new);
+        permute(&mut r.len, &old_of_new);
+        permute(&mut r.slack, &old_of_new);
         self.entities.clone_from(&state.entity);
         for i in &mut self.source {
             *i = new_of_old[*i as usize];

@@ -1899,18 +1899,13 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
             other => panic!("unexpected stepper {other}"),
         }
     }
-    let quiet = colony([
-        "-q",
-        "bench",
-        "--cells",
-        "60",
-        "--threads",
-        "1",
-        "--min-steps",
-        "2",
-        "--min-seconds",
-        "0",
-    ]);
+    // A quiet two-step bench of 60 cells on one thread, with `extra`.
+    let quick = |extra: &[&str]| {
+        let base = ["-q", "bench", "--cells", "60", "--threads", "1"];
+        let short = ["--min-steps", "2", "--min-seconds", "0"];
+        colony(base.iter().chain(&short).chain(extra))
+    };
+    let quiet = quick(&[]);
     assert_success(&quiet, "colony -q bench");
     assert!(
         quiet.stderr.is_empty(),
@@ -1918,20 +1913,7 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
         String::from_utf8_lossy(&quiet.stderr)
     );
     // Both orders of the cells' rows, one row each, labelled.
-    let orders = colony([
-        "-q",
-        "bench",
-        "--cells",
-        "60",
-        "--threads",
-        "1",
-        "--min-steps",
-        "2",
-        "--min-seconds",
-        "0",
-        "--cell-order",
-        "spatial,spawn",
-    ]);
+    let orders = quick(&["--cell-order", "spatial,spawn"]);
     assert_success(&orders, "colony bench --cell-order spatial,spawn");
     let text = String::from_utf8(orders.stdout).unwrap();
     let labels: Vec<(String, u64)> = text
