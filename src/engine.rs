@@ -253,17 +253,23 @@ pub fn in_packed_order<T>(
     tables
 }
 
+/// Most cells whose values [`pack_cells`] reports as changed; with more it
+/// reports only that something changed.
+pub const MAX_CHANGED: usize = 64;
+
 /// Pack every cell into `state`, table by table in [`in_packed_order`]
 /// (each table in row order), each cut into ranges of [`PASS_CHUNK`]
 /// cells that `pool`'s threads copy (from 512 cells, see [`pool_for`]).
-/// With `compare`, returns whether every cell's entity, position, angle
-/// and length were already in `state`, bit for bit (otherwise false).
+/// With `compare`, and when the cells that were in `state` are still its
+/// first ones (the same entities, in order; others may follow), returns
+/// the packed indices of those whose position, angle or length changed
+/// (bit for bit), in order, up to [`MAX_CHANGED`]; otherwise `None`.
 pub fn pack_cells(
     cells: &PackQuery,
     state: &mut CellState,
     pool: Option<&Team>,
     compare: bool,
-) -> bool {
+) -> Option<Vec<usize>> {
     let tables: Vec<PackTable> = in_packed_order(
         cells
             .contiguous_iter()
@@ -271,10 +277,12 @@ pub fn pack_cells(
         |t| t.4.is_some(),
     );
     let n = tables.iter().map(|t| t.0.len()).sum();
-    let compare = compare && state.len() == n;
+    let old = state.len();
+    let compare = compare && old <= n;
     state.resize(n);
     let mut rest = state.slices_mut();
     let mut items = Vec::new();
+    let mut at = 0;
     for table in &tables {
         let (mut here, tail) = rest.split_at(table.0.len());
         rest = tail;
@@ -283,20 +291,21 @@ pub fn pack_cells(
             let size = PASS_CHUNK.min(here.len());
             let (piece, tail) = here.split_at(size);
             here = tail;
-            items.push((piece, table, from));
+            items.push((piece, table, from, at));
             from += PASS_CHUNK;
+            at += size;
         }
     }
-    let same = map_items(pool_for(pool, n), items, |(to, table, from)| {
+    let changed = map_items(pool_for(pool, n), items, |(to, table, from, at)| {
         let (entity, pos, theta, len, rate, pop) = table;
         let range = from..from + to.len();
-        let same_bits = |a: f64, b: f64| a.to_bits() == b.to_bits();
-        let same = compare
-            && *to.entity == entity[range.clone()]
-            && (to.pos.iter().zip(&pos[range.clone()]))
-                .all(|(a, p)| same_bits(a.x, p.0.x) && same_bits(a.y, p.0.y))
-            && (to.theta.iter().zip(&theta[range.clone()])).all(|(a, o)| same_bits(*a, o.0))
-            && (to.len.iter().zip(&len[range.clone()])).all(|(a, l)| same_bits(*a, l.0));
+        // The part of this range that held cells before.
+        let kept = to.len().min(old.saturating_sub(at));
+        let changed = if compare {
+            changed_cells(&to, table, from, kept, at)
+        } else {
+            None
+        };
         to.entity.copy_from_slice(&entity[range.clone()]);
         for (x, p) in to.pos.iter_mut().zip(&pos[range.clone()]) {
             *x = p.0;
@@ -318,9 +327,54 @@ pub fn pack_cells(
         for (x, p) in to.pop.iter_mut().zip(&pop[range]) {
             *x = p.0;
         }
-        same
+        changed
     });
-    compare && same.into_iter().all(|s| s)
+    if !compare {
+        return None;
+    }
+    let mut all = Vec::new();
+    for c in changed {
+        all.extend(c?);
+        if all.len() > MAX_CHANGED {
+            return None;
+        }
+    }
+    Some(all)
+}
+
+/// For [`pack_cells`]: the packed indices (from `at`) of the first `kept`
+/// cells of range `to` whose position, angle or length differ from the
+/// table's, bit for bit; `None` when an entity differs or more than
+/// [`MAX_CHANGED`] cells do.
+fn changed_cells(
+    to: &crate::neighbours::CellSlicesMut<'_>,
+    (entity, pos, theta, len, _, _): &PackTable,
+    from: usize,
+    kept: usize,
+    at: usize,
+) -> Option<Vec<usize>> {
+    let range = from..from + kept;
+    if to.entity[..kept] != entity[range.clone()] {
+        return None;
+    }
+    let same_bits = |a: f64, b: f64| a.to_bits() == b.to_bits();
+    let mut changed = Vec::new();
+    let values = (to.pos.iter().zip(&pos[range.clone()]))
+        .zip(to.theta.iter().zip(&theta[range.clone()]))
+        .zip(to.len.iter().zip(&len[range]));
+    for (k, ((p, t), l)) in values.enumerate() {
+        let same = same_bits(p.0.x, p.1.0.x)
+            && same_bits(p.0.y, p.1.0.y)
+            && same_bits(*t.0, t.1.0)
+            && same_bits(*l.0, l.1.0);
+        if !same {
+            changed.push(at + k);
+            if changed.len() > MAX_CHANGED {
+                return None;
+            }
+        }
+    }
+    Some(changed)
 }
 
 /// The first cell whose position, angle or length is not finite, found in
@@ -355,11 +409,18 @@ pub struct CarriedForces {
     carried: bool,
     /// This step starts from them.
     reused: bool,
+    /// This step starts from them brought past the divisions since
+    /// ([`NeighbourList::patch_forces`]): only the cells that divided
+    /// changed.
+    patch: bool,
     /// The contact law they were evaluated with (a system that changed
     /// the [`Law`] resource since makes the next step evaluate afresh).
     law: Option<ContactLaw>,
     /// Steps that started from carried forces, so far.
     pub reuses: u64,
+    /// Steps that started from carried forces brought past divisions, so
+    /// far.
+    pub patches: u64,
     /// The buffer the stepper evaluates intermediate states into, kept
     /// between steps.
     spare: ContactForces,
@@ -492,18 +553,33 @@ pub fn rebuild_neighbour_grid(
 ) {
     let start = Instant::now();
     let carried = std::mem::take(&mut carry.carried);
-    let unchanged = pack_cells(&cells, &mut state, workers.pool.as_ref(), carried);
+    let old = state.len();
+    let changed = pack_cells(&cells, &mut state, workers.pool.as_ref(), carried);
     count.0 = state.len();
+    let same_law = carry.law == Some(law.0);
     // The list evaluated the carried forces at these very cells, so it is
     // valid for them as it stands.
-    carry.reused = unchanged && divisions.0.is_empty() && carry.law == Some(law.0);
+    carry.reused = same_law
+        && divisions.0.is_empty()
+        && state.len() == old
+        && changed.as_ref().is_some_and(Vec::is_empty);
+    // Or at these cells but the mothers, which the divisions changed.
+    carry.patch = false;
     if carry.reused {
         carry.reuses += 1;
     } else {
+        let only_mothers = same_law
+            && changed.is_some_and(|changed| {
+                changed.iter().all(|&i| {
+                    let e = state.entity[i];
+                    divisions.0.iter().any(|d| d.mother == e)
+                })
+            });
         list.note_divisions(divisions.0.drain(..));
         if let Err(e) = list.update_on(&state, physics.width, workers.pool.as_ref()) {
             failure.0.get_or_insert(e.to_string());
         }
+        carry.patch = only_mothers;
     }
     times.grid += start.elapsed();
 }
@@ -515,13 +591,18 @@ pub fn apply_contact_forces(
     workers: Res<Workers>,
     mut forces: ResMut<ContactForces>,
     mut times: ResMut<StageTimes>,
-    carry: Res<CarriedForces>,
+    mut carry: ResMut<CarriedForces>,
 ) {
     if carry.reused {
         return;
     }
     let start = Instant::now();
-    list.evaluate(&law.0, workers.pool.as_ref(), &mut forces);
+    let pool = workers.pool.as_ref();
+    if carry.patch && list.patch_forces(&law.0, pool, &mut forces) {
+        carry.patches += 1;
+    } else {
+        list.evaluate(&law.0, pool, &mut forces);
+    }
     times.forces += start.elapsed();
 }
 

@@ -279,6 +279,14 @@ pub struct ContactForces {
     /// Colony size from which the kernel and the gather back fetch ahead
     /// (`None`: [`PREFETCH_MIN_CELLS`]); tests set it to compare the bits.
     prefetch_from: Option<usize>,
+    /// Rods and whether the chunks' far reactions were sorted by chunk
+    /// (on the pool) at the last evaluation from a list, which
+    /// [`ContactForces::patch`] follows on from; `None` after any other.
+    listed: Option<(usize, bool)>,
+    /// The version of the neighbour list that made the last evaluation
+    /// (set by the list, see
+    /// [`crate::neighbour_list::NeighbourList::patch_forces`]).
+    pub(crate) list_version: Option<u64>,
 }
 
 /// A reaction on a rod outside the chunk that evaluated it: (sorted
@@ -559,6 +567,11 @@ impl ContactForces {
         pool: Option<&Team>,
     ) {
         let n = rods.len();
+        self.list_version = None;
+        self.listed = match partners {
+            Partners::List { .. } => Some((n, pool_for(pool, n).is_some())),
+            Partners::Grid(_) => None,
+        };
         // Each chunk zeroes its own part before adding into it.
         self.sorted.resize(n, (DVec2::ZERO, 0.0));
         let chunks = n.div_ceil(KERNEL_CHUNK);
@@ -631,9 +644,146 @@ impl ContactForces {
                 }
             });
         }
-        // Back to packed order: a gather through the ranks, so it splits
-        // into independent ranges of cells. Every entry is written (`rank`
-        // is a permutation).
+        self.gather(rank, pool, ahead);
+    }
+
+    /// The forces after divisions, from those of the evaluation just
+    /// before them, when the list took the divisions in and nothing else
+    /// changed (see [`crate::neighbour_list::NeighbourList::patch`]): `rods`
+    /// and `partners` are the list's now, and `touched` the sorted indices
+    /// whose geometry or partners changed (the mothers, every partner of
+    /// theirs, the daughters). Only the chunks that hold a touched rod, and
+    /// those their reactions land on (before or after), are evaluated
+    /// again; every other chunk's sums are the same bits as before, so the
+    /// result is bit for bit a full evaluation's ([`Self::compute_with`]).
+    /// Returns false, changing nothing, when the last evaluation was not
+    /// one of this list with the same use of the pool, or the colony
+    /// shrank; then evaluate in full.
+    pub(crate) fn patch(
+        &mut self,
+        rods: &[Rod],
+        rank: &[u32],
+        partners: Partners<'_>,
+        law: &ContactLaw,
+        pool: Option<&Team>,
+        touched: &[u32],
+    ) -> bool {
+        let n = rods.len();
+        let pool = pool_for(pool, n);
+        let by_chunk = pool.is_some();
+        let Some((old, was_by_chunk)) = self.listed else {
+            return false;
+        };
+        if !matches!(partners, Partners::List { .. })
+            || was_by_chunk != by_chunk
+            || n < old
+            || self.sorted.len() != old
+            || rank.len() != n
+        {
+            return false;
+        }
+        let chunk_of = |k: usize| k / KERNEL_CHUNK;
+        let (old_chunks, chunks) = (old.div_ceil(KERNEL_CHUNK), n.div_ceil(KERNEL_CHUNK));
+        // Chunks whose pairs or rods changed: the touched rods' and every
+        // one with appended rods.
+        let mut dirty = vec![false; chunks];
+        for &k in touched {
+            dirty[chunk_of(k as usize)] = true;
+        }
+        for d in &mut dirty[chunk_of(old.min(n.saturating_sub(1)))..] {
+            *d = true;
+        }
+        // Where their reactions landed before (their lists are about to be
+        // replaced) and land now.
+        let lands_on = |scratch: &ChunkScratch, c: usize, on: &mut [bool]| {
+            if !scratch.next.is_empty() && c + 1 < on.len() {
+                on[c + 1] = true;
+            }
+            for e in &scratch.remote {
+                if let Some(t) = on.get_mut(chunk_of(e.0 as usize)) {
+                    *t = true;
+                }
+            }
+        };
+        let mut again = dirty.clone();
+        for c in (0..old_chunks).filter(|&c| dirty[c]) {
+            lands_on(&self.chunks[c], c, &mut again);
+        }
+        self.sorted.resize(n, (DVec2::ZERO, 0.0));
+        if self.chunks.len() < chunks {
+            self.chunks.resize_with(chunks, ChunkScratch::default);
+        }
+        let ahead = n >= self.prefetch_from.unwrap_or(PREFETCH_MIN_CELLS);
+        let evaluate = |forces: &mut Self, which: &[bool]| {
+            let work = forces
+                .sorted
+                .chunks_mut(KERNEL_CHUNK)
+                .zip(forces.chunks.iter_mut())
+                .enumerate()
+                .filter(|(c, _)| which[*c]);
+            crate::parallel::map_items(pool, work, |(c, (out, scratch))| {
+                let base = c * KERNEL_CHUNK;
+                let how = Pass { by_chunk, ahead };
+                chunk_contacts(rods, partners, law, base, out, scratch, how);
+            });
+        };
+        evaluate(self, &again);
+        // A dirty chunk's reactions may land on a chunk they missed before.
+        let mut more = vec![false; chunks];
+        for c in (0..chunks).filter(|&c| dirty[c]) {
+            lands_on(&self.chunks[c], c, &mut more);
+        }
+        for (m, a) in more.iter_mut().zip(&again) {
+            *m &= !*a;
+        }
+        if more.contains(&true) {
+            evaluate(self, &more);
+            for (a, m) in again.iter_mut().zip(&more) {
+                *a |= *m;
+            }
+        }
+        // Every chunk evaluated again adds what lands on it, from the
+        // earlier chunks' lists in chunk order and then chunk t − 1's
+        // `next`, as [`Self::compute_with`] adds them; the others hold
+        // their sums from before.
+        let from = &self.chunks;
+        let work = self
+            .sorted
+            .chunks_mut(KERNEL_CHUNK)
+            .enumerate()
+            .filter(|(t, _)| again[*t]);
+        crate::parallel::map_items(pool, work, |(t, part)| {
+            let base = t * KERNEL_CHUNK;
+            let mut add = |list: &[Reaction]| {
+                for &(m, _, f, torque) in list {
+                    if chunk_of(m as usize) == t {
+                        let slot = &mut part[m as usize - base];
+                        slot.0 += f;
+                        slot.1 += torque;
+                    }
+                }
+            };
+            for earlier in &from[..t] {
+                add(&earlier.remote);
+            }
+            if t > 0 {
+                add(&from[t - 1].next);
+            }
+        });
+        self.max_overlap = 0.0;
+        for scratch in &self.chunks[..chunks] {
+            self.max_overlap = self.max_overlap.max(scratch.max_overlap);
+        }
+        self.listed = Some((n, by_chunk));
+        self.gather(rank, pool, ahead);
+        true
+    }
+
+    /// The summed forces, in sorted order, back to packed order: a gather
+    /// through the ranks, so it splits into independent ranges of cells.
+    /// Every entry is written (`rank` is a permutation).
+    fn gather(&mut self, rank: &[u32], pool: Option<&Team>, ahead: bool) {
+        let n = rank.len();
         self.force.resize(n, DVec2::ZERO);
         self.torque.resize(n, 0.0);
         let sorted = &self.sorted;

@@ -72,6 +72,13 @@ pub struct NeighbourList {
     start: Vec<u32>,
     partners: Vec<u32>,
     rods: Vec<Rod>,
+    /// Changes of the pairs (or of the whole list) so far.
+    version: u64,
+    /// After an update that changed nothing but take divisions in: the
+    /// version before it and the sorted indices whose partners or
+    /// geometry changed (see [`Self::patch_forces`]); `None` after any
+    /// other update.
+    divided: Option<(u64, Vec<u32>)>,
 }
 
 /// The geometry of the cells at the last rebuild (or, for daughters, at
@@ -148,6 +155,8 @@ impl NeighbourList {
             start: Vec::new(),
             partners: Vec::new(),
             rods: Vec::new(),
+            version: 0,
+            divided: None,
         }
     }
 
@@ -276,6 +285,8 @@ impl NeighbourList {
         width: f64,
         pool: Option<&Team>,
     ) -> Result<(), GridError> {
+        self.version += 1;
+        self.divided = None;
         let margin = self.skin * width;
         // The grid lives only for the rebuild: between rebuilds the list
         // needs its sorted order (`source`) and nothing else of it.
@@ -355,21 +366,32 @@ impl NeighbourList {
         width: f64,
         pool: Option<&Team>,
     ) -> Result<(), GridError> {
+        self.divided = None;
+        let version = self.version;
         let mut verdict = self.check(state, width, pool)?;
         let pending = std::mem::take(&mut self.pending);
+        let mut divided = Some(Vec::new());
         if !(verdict.same_cells && verdict.over.is_empty()) {
             let mut kept = true;
             if !verdict.same_cells {
-                kept = self.take_divisions(state, width, &pending, pool);
+                kept = match self.take_divisions(state, width, &pending, pool) {
+                    Some(touched) => {
+                        divided = Some(touched);
+                        true
+                    }
+                    None => false,
+                };
                 if kept {
                     verdict = self.check(state, width, pool)?;
                     kept = verdict.same_cells;
                 }
             }
             if kept && !verdict.over.is_empty() {
+                divided = None;
                 kept = self.relist(state, width, &verdict.over, pool);
             }
             if !kept {
+                divided = None;
                 self.rebuild_on(state, width, pool)?;
             }
         }
@@ -390,6 +412,7 @@ impl NeighbourList {
                 n >= PREFETCH_MIN_CELLS,
             );
         });
+        self.divided = divided.map(|touched| (version, touched));
         Ok(())
     }
 
@@ -463,6 +486,7 @@ impl NeighbourList {
 
     /// The list's pairs for `n` rods with `extra` (sorted, new) merged in.
     fn add_pairs(&mut self, n: usize, extra: &[(u32, u32)]) {
+        self.version += 1;
         let old = self.start.len() - 1;
         assert!(old <= n, "the list's rods are more than the state's");
         let end = self.partners.len();
@@ -497,7 +521,8 @@ impl NeighbourList {
     }
 
     /// Take `divisions` into the list for `state`, whose cells are the
-    /// list's followed by the second daughters in order. Returns false,
+    /// list's followed by the second daughters in order, and return the
+    /// sorted indices whose rods or partners this changed. Returns `None`,
     /// changing nothing, when `state` is not that or the list has appended
     /// enough rods; the caller then rebuilds.
     fn take_divisions(
@@ -506,7 +531,7 @@ impl NeighbourList {
         width: f64,
         divisions: &[Division],
         pool: Option<&Team>,
-    ) -> bool {
+    ) -> Option<Vec<u32>> {
         let old = self.entities.len();
         let n = state.len();
         let added = divisions.len();
@@ -520,7 +545,7 @@ impl NeighbourList {
                 .zip(&state.entity[old..])
                 .any(|(d, &e)| d.daughter != e)
         {
-            return false;
+            return None;
         }
         // The mothers' packed and sorted indices.
         let mut mothers = Vec::with_capacity(added);
@@ -528,10 +553,7 @@ impl NeighbourList {
             let i = if state.entity.get(d.mother_hint) == Some(&d.mother) && d.mother_hint < old {
                 d.mother_hint
             } else {
-                match state.entity[..old].iter().position(|&e| e == d.mother) {
-                    Some(i) => i,
-                    None => return false,
-                }
+                state.entity[..old].iter().position(|&e| e == d.mother)?
             };
             mothers.push(i);
         }
@@ -539,7 +561,7 @@ impl NeighbourList {
         let mut slot = vec![u32::MAX; old];
         for (t, &m) in sorted_mother.iter().enumerate() {
             if slot[m as usize] != u32::MAX {
-                return false;
+                return None;
             }
             slot[m as usize] = t as u32;
         }
@@ -613,7 +635,14 @@ impl NeighbourList {
         self.rank.extend((old..n).map(|j| j as u32));
         self.appended += added;
         self.patched += added as u64;
-        true
+        // What changed for the force kernel: the mothers' and daughters'
+        // rods, and the pairs of every rod listed with a daughter.
+        let mut touched: Vec<u32> = sorted_mother;
+        touched.extend(near.into_iter().flatten());
+        touched.extend((old..n).map(|j| j as u32));
+        touched.sort_unstable();
+        touched.dedup();
+        Some(touched)
     }
 
     /// Whether the last update rebuilt the list from a fresh grid: its
@@ -684,9 +713,44 @@ impl NeighbourList {
         Ok(())
     }
 
+    /// When the last [`Self::update`] changed nothing but take divisions
+    /// in, and `out` holds the forces this list evaluated just before
+    /// (with the same law, at the same cells but the mothers), bring `out`
+    /// to the new state by evaluating again only the part of the colony
+    /// the divisions touched ([`ContactForces::patch`]): the same bits as
+    /// [`Self::evaluate`]. Returns false, with `out` unchanged, when the
+    /// update did anything else; then evaluate.
+    pub fn patch_forces(
+        &self,
+        law: &ContactLaw,
+        pool: Option<&Team>,
+        out: &mut ContactForces,
+    ) -> bool {
+        let Some((version, touched)) = &self.divided else {
+            return false;
+        };
+        // `out` is this list's last evaluation, before the divisions.
+        if out.list_version != Some(*version) {
+            return false;
+        }
+        let done = out.patch(
+            &self.rods,
+            &self.rank,
+            self.partners_list(),
+            law,
+            pool,
+            touched,
+        );
+        if done {
+            out.list_version = Some(self.version);
+        }
+        done
+    }
+
     /// Contact forces of the state of the last [`Self::update`] into `out`.
     pub fn evaluate(&self, law: &ContactLaw, pool: Option<&Team>, out: &mut ContactForces) {
         out.compute_with(&self.rods, &self.rank, self.partners_list(), law, pool);
+        out.list_version = Some(self.version);
     }
 
     fn partners_list(&self) -> Partners<'_> {

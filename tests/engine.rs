@@ -314,6 +314,110 @@ fn a_step_starts_from_the_last_steps_forces_only_when_they_are_a_fresh_evaluatio
     );
 }
 
+/// What a system between the force stage and the integration found, step
+/// by step: whether the forces the step starts from are a fresh
+/// evaluation's bits.
+#[derive(Resource, Default)]
+struct FreshForces {
+    steps: usize,
+    differ: Vec<String>,
+}
+
+fn compare_with_a_fresh_evaluation(
+    list: Res<colony::neighbour_list::NeighbourList>,
+    law: Res<colony::engine::Law>,
+    forces: Res<colony::mechanics::ContactForces>,
+    mut seen: ResMut<FreshForces>,
+) {
+    let mut fresh = colony::mechanics::ContactForces::default();
+    list.evaluate(&law.0, None, &mut fresh);
+    let bits = |v: &[DVec2]| {
+        v.iter()
+            .map(|f| (f.x.to_bits(), f.y.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    let tbits = |v: &[f64]| v.iter().map(|t| t.to_bits()).collect::<Vec<_>>();
+    seen.steps += 1;
+    if bits(&fresh.force) != bits(&forces.force)
+        || tbits(&fresh.torque) != tbits(&forces.torque)
+        || fresh.max_overlap.to_bits() != forces.max_overlap.to_bits()
+    {
+        let step = seen.steps;
+        seen.differ
+            .push(format!("step {step}, {} cells", forces.force.len()));
+    }
+}
+
+#[test]
+fn after_divisions_a_step_evaluates_again_only_where_cells_divided_to_the_same_bits() {
+    use colony::engine::{CarriedForces, SimulationSystems};
+    use colony::neighbour_list::NewDivisions;
+    let mut ends = Vec::new();
+    for threads in [1, 2] {
+        // Past 512 cells (the pool's threshold) and several kernel chunks,
+        // with a division every few steps.
+        let mut s = scenario(
+            r#"(
+                populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 8)],
+                stepper: AdaptiveRkc1(tolerance: 0.01),
+                physics: (division_time: 300),
+                stop: (cells: 900, time: 10000.0),
+                output: (frame_interval: 10000.0, snapshot_interval: None),
+                plugins: [droplet(counts: {"A": 20, "B": 20})],
+            )"#,
+        );
+        let mut app = build_app(&mut s, threads).unwrap();
+        app.init_resource::<FreshForces>().add_systems(
+            SimStep,
+            compare_with_a_fresh_evaluation
+                .after(SimulationSystems::ContactForces)
+                .before(SimulationSystems::Integrate),
+        );
+        let world = app.world_mut();
+        let (mut steps, mut patched, mut nudged) = (0, 0, 0);
+        while world.resource::<colony::engine::CellCount>().0 < 900 {
+            // Every fifth step another system moves a cell (not a mother)
+            // a little first: then the step must evaluate in full.
+            let nudge = steps % 5 == 4;
+            if nudge {
+                let mothers: Vec<Entity> = (world.resource::<NewDivisions>().0.iter())
+                    .map(|d| d.mother)
+                    .collect();
+                let mut q = world.query::<(Entity, &mut Position)>();
+                let (_, mut p) = (q.iter_mut(world))
+                    .find(|(e, _)| !mothers.contains(e))
+                    .unwrap();
+                p.0.x += 1e-9;
+            }
+            let patches = world.resource::<CarriedForces>().patches;
+            world.run_schedule(SimStep);
+            if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+                panic!("simulation failure: {e}");
+            }
+            steps += 1;
+            if world.resource::<CarriedForces>().patches > patches {
+                assert!(!nudge, "step {steps} patched the forces of a moved cell");
+                patched += 1;
+            } else if nudge {
+                nudged += 1;
+            }
+        }
+        let seen = world.resource::<FreshForces>();
+        assert_eq!(seen.steps, steps);
+        assert!(
+            seen.differ.is_empty(),
+            "{threads} threads: {:?}",
+            seen.differ
+        );
+        assert!(
+            patched > steps / 4 && nudged > steps / 10,
+            "{threads} threads: {patched} of {steps} steps patched, {nudged} nudged"
+        );
+        ends.push(cells_by_id(world));
+    }
+    assert!(ends[0] == ends[1], "the thread count changed the colony");
+}
+
 /// A test plugin: `side × side` rods on a lattice where each touches its
 /// neighbours (rows 0.98 d apart), of lengths between half and all of the
 /// division length (so cells divide from the first steps), spawned in a
