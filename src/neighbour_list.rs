@@ -29,7 +29,7 @@
 //! mother's reference axis is charged to her as slack: a rod is within the
 //! skin while its move plus its slack is at most `skin/2`.
 
-use crate::contact_batch::PairBatch;
+use crate::contact_batch::{PairBatch, on_widest};
 use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
     for_each_contact_in, pool_for,
@@ -251,7 +251,7 @@ impl NeighbourList {
         );
         // Every slice cut to one length: no bounds checks, and the loop
         // runs in the widest vector lanes.
-        crate::contact_batch::on_widest(
+        on_widest(
             #[inline(always)]
             || {
                 let n = pos.len();
@@ -453,7 +453,10 @@ impl NeighbourList {
             let starts = (0..n).step_by(PASS_CHUNK);
             let found = map_items(pool_for(pool, n), starts, |lo| {
                 let mut found = Vec::new();
-                for j in lo..(lo + PASS_CHUNK).min(n) {
+                let hi = (lo + PASS_CHUNK).min(n);
+                let mut near = [false; PASS_CHUNK];
+                near_centres(&mut near[..hi - lo], r, lo, &rod, reach, width);
+                for j in (lo..hi).filter(|j| near[j - lo]) {
                     let h = 0.5 * (r.len[j] - width).max(0.0);
                     let within = reach + r.slack[j];
                     if j == i || (r.pos[j] - rod.c).length() >= rod.h + h + within {
@@ -492,32 +495,40 @@ impl NeighbourList {
         let end = self.partners.len();
         // Rods appended since the list was built: no partners yet.
         self.start.resize(n + 1, end as u32);
-        let Some(&(first, _)) = extra.first() else {
+        if extra.is_empty() {
             return;
-        };
-        // In place, from the back: each rod's segment from the first with
-        // a new pair on moves up by the new pairs before its end, and takes
-        // its own new ones after its old ones. Rods before the first keep
-        // their segments where they are.
+        }
+        // In place, from the back, a block of segments at a time (one
+        // move each): the rods after the last rod with new pairs move up by
+        // all of them, that rod takes its own after its old ones, and so
+        // on down to the first. Rods before the first keep their segments
+        // where they are.
         let (start, partners) = (&mut self.start, &mut self.partners);
         partners.resize(end + extra.len(), 0);
-        let mut write = partners.len();
+        // `e` new pairs are not placed yet: those of rods up to `extra[e - 1].0`.
         let mut e = extra.len();
-        let mut old_end = end;
-        start[n] = write as u32;
-        for k in (first as usize..n).rev() {
-            while e > 0 && extra[e - 1].0 as usize == k {
-                write -= 1;
-                partners[write] = extra[e - 1].1;
-                e -= 1;
+        // The block is rods `g + 1..hi`, whose segments were `from..to`.
+        let (mut hi, mut to) = (n, end);
+        while e > 0 {
+            let g = extra[e - 1].0 as usize;
+            let count = extra[..e]
+                .iter()
+                .rev()
+                .take_while(|p| p.0 as usize == g)
+                .count();
+            let from = start[g + 1] as usize;
+            partners.copy_within(from..to, from + e);
+            for s in &mut start[g + 1..hi] {
+                *s += e as u32;
             }
-            let old_start = start[k] as usize;
-            write -= old_end - old_start;
-            partners.copy_within(old_start..old_end, write);
-            start[k] = write as u32;
-            old_end = old_start;
+            let at = from + e - count;
+            for (slot, &(_, m)) in partners[at..from + e].iter_mut().zip(&extra[e - count..e]) {
+                *slot = m;
+            }
+            e -= count;
+            (hi, to) = (g + 1, from);
         }
-        debug_assert!(e == 0 && write == old_end);
+        start[n] = partners.len() as u32;
     }
 
     /// Take `divisions` into the list for `state`, whose cells are the
@@ -816,6 +827,28 @@ fn axis_move(now: (glam::DVec2, f64, f64), reference: (glam::DVec2, f64, f64), w
 fn distance_to_axis(rod: &Rod, p: glam::DVec2) -> f64 {
     let s = (p - rod.c).dot(rod.u).clamp(-rod.h, rod.h);
     (p - (rod.c + s * rod.u)).length()
+}
+
+/// [`NeighbourList::relist`]'s first test, whether the centres of `rod`
+/// and of each reference `lo..lo + near.len()` are closer than the two
+/// half-axes plus `reach` and the reference's slack, in one pass in vector
+/// lanes ([`on_widest`]): squared, and with a margin far above rounding,
+/// so every reference that test keeps is kept here (the test then runs as
+/// it stands on those) and nearly every one it rejects is rejected.
+fn near_centres(near: &mut [bool], r: &Reference, lo: usize, rod: &Rod, reach: f64, width: f64) {
+    let m = near.len();
+    let (pos, len, slack) = (&r.pos[lo..lo + m], &r.len[lo..lo + m], &r.slack[lo..lo + m]);
+    on_widest(
+        #[inline(always)]
+        || {
+            for k in 0..m {
+                let h = 0.5 * (len[k] - width).max(0.0);
+                let bound = rod.h + h + reach + slack[k];
+                let (x, y) = (pos[k].x - rod.c.x, pos[k].y - rod.c.y);
+                near[k] = x * x + y * y <= bound * bound * (1.0 + 1e-9);
+            }
+        },
+    );
 }
 
 #[cfg(test)]
@@ -1296,5 +1329,49 @@ mod tests {
         list.forces(&state, &law, None, &mut out).unwrap();
         assert_eq!(list.rebuilds, 2);
         assert_eq!(out.force.len(), 51);
+    }
+
+    /// New pairs merged into the list's segments in place are where a
+    /// fresh merge puts them: each rod's old partners, then its new ones.
+    #[test]
+    fn new_pairs_are_merged_into_the_segments_in_place() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        for round in 0..200 {
+            let old = rng.random_range(1..40usize);
+            let n = old + rng.random_range(0..4usize);
+            let mut list = NeighbourList::new(0.2);
+            let mut segments: Vec<Vec<u32>> = (0..old)
+                .map(|k| {
+                    (k as u32 + 1..old as u32)
+                        .filter(|_| rng.random_range(0..4) == 0)
+                        .collect()
+                })
+                .collect();
+            list.start = vec![0];
+            for seg in &segments {
+                list.partners.extend(seg);
+                list.start.push(list.partners.len() as u32);
+            }
+            segments.resize(n, Vec::new());
+            let mut extra = Vec::new();
+            for (k, seg) in segments.iter().enumerate() {
+                for m in k as u32 + 1..n as u32 {
+                    if !seg.contains(&m) && rng.random_range(0..(2 + round % 20)) == 0 {
+                        extra.push((k as u32, m));
+                    }
+                }
+            }
+            list.add_pairs(n, &extra);
+            for &(k, m) in &extra {
+                segments[k as usize].push(m);
+            }
+            assert_eq!(list.start.len(), n + 1, "round {round}");
+            for (k, seg) in segments.iter().enumerate() {
+                let got = &list.partners[list.start[k] as usize..list.start[k + 1] as usize];
+                assert_eq!(got, &seg[..], "round {round}, rod {k}");
+            }
+            assert_eq!(list.start[n] as usize, list.partners.len());
+        }
     }
 }
