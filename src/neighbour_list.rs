@@ -124,6 +124,11 @@ pub struct Division {
 #[derive(Resource, Debug, Clone, Default)]
 pub struct NewDivisions(pub Vec<Division>);
 
+/// Most divisions an update takes in by looking for each mother's
+/// partners on her own ([`NeighbourList::partners_of_few`]); more are
+/// found in one pass over every pair.
+const FEW_MOTHERS: usize = 8;
+
 /// Most rods appended by divisions before the list is rebuilt anyway: the
 /// appended rods sit at the end of the sorted order, away from their
 /// partners in memory.
@@ -531,6 +536,88 @@ impl NeighbourList {
         start[n] = partners.len() as u32;
     }
 
+    /// Each of the rods `mothers` (sorted indices, at most
+    /// [`FEW_MOTHERS`]) with its partners both ways: those after it are its
+    /// own segment; those before it list it in theirs, which lie before
+    /// its own, so each mother's value is looked for there, a block of
+    /// pairs at a time in vector lanes (on `pool`'s threads), and the rod of
+    /// each hit found from the segments' starts. `None` if a rod is a
+    /// mother twice.
+    fn partners_of_few(&self, mothers: &[u32], pool: Option<&Team>) -> Option<Vec<Vec<u32>>> {
+        const BLOCK: usize = 4096;
+        let mut unique = mothers.to_vec();
+        unique.sort_unstable();
+        unique.dedup();
+        if unique.len() != mothers.len() {
+            return None;
+        }
+        let (start, partners) = (&self.start, &self.partners);
+        let near = mothers
+            .iter()
+            .map(|&r| {
+                let before = start[r as usize] as usize;
+                let blocks = (0..before).step_by(BLOCK);
+                let hits = map_items(pool_for(pool, before / 8), blocks, |lo| {
+                    let block = &partners[lo..(lo + BLOCK).min(before)];
+                    let any = on_widest(
+                        #[inline(always)]
+                        || block.iter().fold(false, |any, &m| any | (m == r)),
+                    );
+                    let mut hits = Vec::new();
+                    if any {
+                        hits.extend(
+                            (block.iter().enumerate())
+                                .filter(|p| *p.1 == r)
+                                .map(|p| lo + p.0),
+                        );
+                    }
+                    hits
+                });
+                let mut near: Vec<u32> = (hits.into_iter().flatten())
+                    .map(|j| (start.partition_point(|&s| s as usize <= j) - 1) as u32)
+                    .collect();
+                near.extend_from_slice(&partners[before..start[r as usize + 1] as usize]);
+                near
+            })
+            .collect();
+        Some(near)
+    }
+
+    /// [`Self::partners_of_few`] for any number of mothers, in one pass
+    /// over every pair (on `pool`'s threads).
+    fn partners_of_many(&self, mothers: &[u32], pool: Option<&Team>) -> Option<Vec<Vec<u32>>> {
+        let old = self.start.len() - 1;
+        let mut slot = vec![u32::MAX; old];
+        for (t, &m) in mothers.iter().enumerate() {
+            if slot[m as usize] != u32::MAX {
+                return None;
+            }
+            slot[m as usize] = t as u32;
+        }
+        let mut near: Vec<Vec<u32>> = vec![Vec::new(); mothers.len()];
+        let (start, partners, slot) = (&self.start, &self.partners, &slot);
+        let starts = (0..old).step_by(PASS_CHUNK);
+        let found = map_items(pool_for(pool, old), starts, |lo| {
+            let mut found: Vec<(u32, u32)> = Vec::new();
+            for k in lo..(lo + PASS_CHUNK).min(old) {
+                let pairs = &partners[start[k] as usize..start[k + 1] as usize];
+                if slot[k] != u32::MAX {
+                    found.extend(pairs.iter().map(|&m| (slot[k], m)));
+                }
+                for &m in pairs {
+                    if slot[m as usize] != u32::MAX {
+                        found.push((slot[m as usize], k as u32));
+                    }
+                }
+            }
+            found
+        });
+        for (t, m) in found.into_iter().flatten() {
+            near[t as usize].push(m);
+        }
+        Some(near)
+    }
+
     /// Take `divisions` into the list for `state`, whose cells are the
     /// list's followed by the second daughters in order, and return the
     /// sorted indices whose rods or partners this changed. Returns `None`,
@@ -569,37 +656,11 @@ impl NeighbourList {
             mothers.push(i);
         }
         let sorted_mother: Vec<u32> = mothers.iter().map(|&i| self.rank[i]).collect();
-        let mut slot = vec![u32::MAX; old];
-        for (t, &m) in sorted_mother.iter().enumerate() {
-            if slot[m as usize] != u32::MAX {
-                return None;
-            }
-            slot[m as usize] = t as u32;
-        }
-        // Each mother's partners, both ways, in one pass over the pairs:
-        // ranges of rods on `pool`'s threads find (mother, partner) in
-        // order, and the ranges are taken in order.
-        let mut near: Vec<Vec<u32>> = vec![Vec::new(); added];
-        let (start, partners, slot) = (&self.start, &self.partners, &slot);
-        let starts = (0..old).step_by(PASS_CHUNK);
-        let found = map_items(pool_for(pool, old), starts, |lo| {
-            let mut found: Vec<(u32, u32)> = Vec::new();
-            for k in lo..(lo + PASS_CHUNK).min(old) {
-                let pairs = &partners[start[k] as usize..start[k + 1] as usize];
-                if slot[k] != u32::MAX {
-                    found.extend(pairs.iter().map(|&m| (slot[k], m)));
-                }
-                for &m in pairs {
-                    if slot[m as usize] != u32::MAX {
-                        found.push((slot[m as usize], k as u32));
-                    }
-                }
-            }
-            found
-        });
-        for (t, m) in found.into_iter().flatten() {
-            near[t as usize].push(m);
-        }
+        let near = if added <= FEW_MOTHERS {
+            self.partners_of_few(&sorted_mother, pool)?
+        } else {
+            self.partners_of_many(&sorted_mother, pool)?
+        };
         // New pairs (lower sorted index, higher): each second daughter with
         // her mother's partners and her sister; two second daughters whose
         // mothers were partners.
@@ -1373,5 +1434,43 @@ mod tests {
             }
             assert_eq!(list.start[n] as usize, list.partners.len());
         }
+    }
+
+    /// A few mothers' partners found on their own are those of the pass
+    /// over every pair, and a rod given twice is refused by both.
+    #[test]
+    fn a_few_mothers_partners_are_those_of_the_pass_over_every_pair() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let state = cluster(8, 3000);
+        let mut list = NeighbourList::new(0.2);
+        let mut out = ContactForces::default();
+        list.forces(&state, &law, None, &mut out).unwrap();
+        let team = crate::parallel::Team::new(2);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut found = 0;
+        for round in 0..40 {
+            let count = 1 + round % FEW_MOTHERS;
+            let mothers: Vec<u32> = (0..count)
+                .map(|_| rng.random_range(0..state.len() as u32))
+                .collect();
+            let pool = (round % 2 == 1).then_some(&team);
+            let few = list.partners_of_few(&mothers, pool);
+            let many = list.partners_of_many(&mothers, pool);
+            let sorted = |v: Option<Vec<Vec<u32>>>| {
+                v.map(|v| {
+                    v.into_iter()
+                        .map(|mut p| {
+                            p.sort_unstable();
+                            p
+                        })
+                        .collect::<Vec<_>>()
+                })
+            };
+            let (few, many) = (sorted(few), sorted(many));
+            assert_eq!(few, many, "round {round}: {mothers:?}");
+            found += few.map_or(0, |f| f.iter().map(Vec::len).sum::<usize>());
+        }
+        assert!(found > 40 * 4, "{found} partners found");
+        assert!(list.partners_of_few(&[5, 9, 5], None).is_none());
     }
 }
