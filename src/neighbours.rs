@@ -201,18 +201,20 @@ impl<'a> CellSlicesMut<'a> {
     }
 }
 
-/// A rod as the contact kernel sees it: centre, unit axis, axis half-length.
+/// A rod as the contact kernel sees it: centre, unit axis, axis
+/// half-length (40 bytes: every pass that fills or reads the rods moves
+/// no more than the kernel needs).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Rod {
     /// Centre.
     pub c: DVec2,
     /// Unit axis direction.
     pub u: DVec2,
-    /// Half-length of the axis segment, `max(l − d, 0) / 2`.
+    /// Half-length of the axis segment, `max(l − d, 0) / 2` for a cell of
+    /// tip-to-tip length `l`.
     pub h: f64,
-    /// Tip-to-tip length `l`.
-    pub l: f64,
 }
+const _: () = assert!(std::mem::size_of::<Rod>() == 40);
 
 impl Rod {
     /// The rod of a cell of length `l` at `c` with angle `theta`, for width
@@ -231,7 +233,6 @@ impl Rod {
             c,
             u,
             h: 0.5 * (l - d).max(0.0),
-            l,
         }
     }
 }
@@ -655,14 +656,8 @@ mod tests {
             for (rod, &i) in rods.iter().zip(&order) {
                 let want = Rod::new(state.pos[i], state.theta[i], state.len[i], 1.0);
                 assert_eq!(
-                    (rod.c, rod.u.x.to_bits(), rod.u.y.to_bits(), rod.h, rod.l),
-                    (
-                        want.c,
-                        want.u.x.to_bits(),
-                        want.u.y.to_bits(),
-                        want.h,
-                        want.l
-                    )
+                    (rod.c, rod.u.x.to_bits(), rod.u.y.to_bits(), rod.h),
+                    (want.c, want.u.x.to_bits(), want.u.y.to_bits(), want.h)
                 );
             }
         }
