@@ -74,6 +74,9 @@ pub struct NeighbourList {
     rods: Vec<Rod>,
     /// Changes of the pairs (or of the whole list) so far.
     version: u64,
+    /// Whether the packed order is far from the list's ([`scattered`]):
+    /// then the rod fill fetches the cells ahead in large colonies.
+    scattered: bool,
     /// After an update that changed nothing but take divisions in: the
     /// version before it and the sorted indices whose partners or
     /// geometry changed (see [`Self::patch_forces`]); `None` after any
@@ -161,6 +164,7 @@ impl NeighbourList {
             partners: Vec::new(),
             rods: Vec::new(),
             version: 0,
+            scattered: false,
             divided: None,
         }
     }
@@ -351,6 +355,7 @@ impl NeighbourList {
         self.start.push(self.partners.len() as u32);
         self.source.clone_from(&grid.source);
         self.rank = crate::mechanics::ranks_of(&self.source);
+        self.scattered = scattered(&self.source);
         self.rebuilds += 1;
         Ok(())
     }
@@ -403,19 +408,13 @@ impl NeighbourList {
         let n = state.len();
         self.rods
             .resize(n, Rod::new(glam::DVec2::ZERO, 0.0, width, width));
-        let source = &self.source;
+        let (source, ahead) = (&self.source, self.scattered && n >= PREFETCH_MIN_CELLS);
         let items = self
             .rods
             .chunks_mut(PASS_CHUNK)
             .zip(source.chunks(PASS_CHUNK));
         map_items(pool_for(pool, n), items, |(rods, source)| {
-            fill_rods(
-                rods,
-                |k| source[k] as usize,
-                state,
-                width,
-                n >= PREFETCH_MIN_CELLS,
-            );
+            fill_rods(rods, |k| source[k] as usize, state, width, ahead);
         });
         self.divided = divided.map(|touched| (version, touched));
         Ok(())
@@ -765,6 +764,7 @@ impl NeighbourList {
             *i = new_of_old[*i as usize];
         }
         self.rank = crate::mechanics::ranks_of(&self.source);
+        self.scattered = scattered(&self.source);
     }
 
     /// Listed pairs.
@@ -888,6 +888,19 @@ fn axis_move(now: (glam::DVec2, f64, f64), reference: (glam::DVec2, f64, f64), w
 fn distance_to_axis(rod: &Rod, p: glam::DVec2) -> f64 {
     let s = (p - rod.c).dot(rod.u).clamp(-rod.h, rod.h);
     (p - (rod.c + s * rod.u)).length()
+}
+
+/// Whether the list's order (`source`: the packed index of each rod) reads
+/// the packed cells out of turn: more than one rod in 16 not the packed
+/// successor of the rod before it. Kept in the list's order
+/// ([`crate::order`]) the cells are read in runs, and the processor fetches
+/// them ahead on its own; asking for them too cost the step's packing,
+/// list check and rod fill together about a tenth at 25,000 cells
+/// (BENCHMARKS.md, session 23). Read in another order (spawn order), the
+/// hints pay (session 13).
+fn scattered(source: &[u32]) -> bool {
+    let breaks = source.windows(2).filter(|w| w[1] != w[0] + 1).count();
+    breaks > source.len() / 16
 }
 
 /// [`NeighbourList::relist`]'s first test, whether the centres of `rod`
@@ -1472,5 +1485,24 @@ mod tests {
         }
         assert!(found > 40 * 4, "{found} partners found");
         assert!(list.partners_of_few(&[5, 9, 5], None).is_none());
+    }
+
+    /// Runs of packed cells (a few insertions) are read in turn; a
+    /// scrambled order is not.
+    #[test]
+    fn the_rod_fill_fetches_ahead_only_for_a_scrambled_order() {
+        let n = 10_000u32;
+        let identity: Vec<u32> = (0..n).collect();
+        assert!(!scattered(&identity));
+        // n / 64 daughters (as many as the list appends before it
+        // rebuilds) in their places: runs, with a shift after each.
+        let mut shifted: Vec<u32> = (0..n - 156).collect();
+        for t in 0..156 {
+            shifted.insert((t * 61) as usize, n - 156 + t);
+        }
+        assert!(!scattered(&shifted));
+        let scrambled: Vec<u32> = (0..n).map(|k| (k * 617) % n).collect();
+        assert!(scattered(&scrambled));
+        assert!(!scattered(&[]));
     }
 }
