@@ -124,8 +124,8 @@ impl<'a> Dynamics<'a> {
         // order, then summed per cell in that order.
         let stiffness = self
             .list()
-            .collect_contacts(state, law, pool, |a, b, c| {
-                Some((a as u32, b as u32, 1.5 * f0 * (d * c.overlap).sqrt()))
+            .collect_overlaps(state, law, pool, |a, b, overlap| {
+                Some((a as u32, b as u32, 1.5 * f0 * (d * overlap).sqrt()))
             })
             .map_err(|e| StepError::new(e.to_string()))?;
         for (a, b, kc) in stiffness {

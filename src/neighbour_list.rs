@@ -858,6 +858,51 @@ impl NeighbourList {
         Ok(parts.into_iter().flatten().collect())
     }
 
+    /// `f(i, j, overlap)` of every overlapping pair of `state` (packed
+    /// indices, the overlap in `d`) where it is `Some`, in the order of
+    /// [`Self::collect_contacts`], with the same overlaps to the bit: the
+    /// pairs go through the force kernel's vector lanes
+    /// ([`crate::contact_batch`]) instead of the scalar law one at a time.
+    pub fn collect_overlaps<T: Send + 'static>(
+        &mut self,
+        state: &CellState,
+        law: &ContactLaw,
+        pool: Option<&Team>,
+        f: impl Fn(usize, usize, f64) -> Option<T> + Sync,
+    ) -> Result<Vec<T>, GridError> {
+        self.update_on(state, law.width, pool)?;
+        let n = self.rods.len();
+        let (rods, source, start, partners) =
+            (&self.rods, &self.source, &self.start, &self.partners);
+        let chunks = (0..n.div_ceil(KERNEL_CHUNK))
+            .map(|c| c * KERNEL_CHUNK..((c + 1) * KERNEL_CHUNK).min(n));
+        let parts = map_items(pool_for(pool, n), chunks, |range| {
+            let mut out = Vec::new();
+            let mut batch = PairBatch::default();
+            let flush = |batch: &mut PairBatch, out: &mut Vec<T>| {
+                batch.evaluate(law);
+                for p in 0..batch.len() {
+                    if let Some(c) = batch.contact(p, rods, law) {
+                        let (i, j) = (source[c.first as usize], source[c.second as usize]);
+                        out.extend(f(i as usize, j as usize, c.overlap));
+                    }
+                }
+                batch.clear();
+            };
+            for k in range {
+                for &m in &partners[start[k] as usize..start[k + 1] as usize] {
+                    batch.push(rods, k as u32, m);
+                    if batch.is_full() {
+                        flush(&mut batch, &mut out);
+                    }
+                }
+            }
+            flush(&mut batch, &mut out);
+            out
+        });
+        Ok(parts.into_iter().flatten().collect())
+    }
+
     /// Call `f(i, j, contact)` for every overlapping pair of `state` (packed
     /// indices), in a fixed order.
     pub fn for_each_contact(
@@ -1504,5 +1549,27 @@ mod tests {
         let scrambled: Vec<u32> = (0..n).map(|k| (k * 617) % n).collect();
         assert!(scattered(&scrambled));
         assert!(!scattered(&[]));
+    }
+
+    /// The overlaps through the vector lanes are the scalar law's, pair
+    /// for pair, in the same order, on one thread and two.
+    #[test]
+    fn overlaps_in_lanes_are_the_scalar_laws_in_the_same_order() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let state = cluster(12, 2000);
+        let mut list = NeighbourList::new(0.2);
+        let team = crate::parallel::Team::new(2);
+        for pool in [None, Some(&team)] {
+            let scalar = list
+                .collect_contacts(&state, &law, pool, |i, j, c| {
+                    Some((i, j, c.overlap.to_bits()))
+                })
+                .unwrap();
+            let lanes = list
+                .collect_overlaps(&state, &law, pool, |i, j, h| Some((i, j, h.to_bits())))
+                .unwrap();
+            assert!(scalar.len() > 2000, "{} contacts", scalar.len());
+            assert_eq!(lanes, scalar);
+        }
     }
 }
