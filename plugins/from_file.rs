@@ -56,6 +56,15 @@ pub fn read_snapshot(
     ctx: &ScenarioContext,
     keep_ids: bool,
 ) -> Result<Vec<CellSpec>, String> {
+    read_cells(path, ctx, keep_ids).map(|(cells, _)| cells)
+}
+
+/// [`read_snapshot`], with the file's line of each cell.
+fn read_cells(
+    path: &Path,
+    ctx: &ScenarioContext,
+    keep_ids: bool,
+) -> Result<(Vec<CellSpec>, Vec<u64>), String> {
     let name = path.display();
     let frame = Frame::read(path).map_err(|e| e.to_string())?;
     let in_file = |e: &FrameError| e.in_file(path);
@@ -123,7 +132,7 @@ pub fn read_snapshot(
     if cells.is_empty() {
         return Err(format!("{name}: the file holds zero cells"));
     }
-    Ok(cells)
+    Ok((cells, frame.lines))
 }
 
 /// The deepest overlap between two of `cells`, with their indices, if any exceeds `limit`.
@@ -166,14 +175,14 @@ impl ScenarioPlugin for CellsFromFile {
         let path = std::fs::canonicalize(&path)
             .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
         self.path = path.display().to_string();
-        self.cells = read_snapshot(&path, ctx, self.keep_ids)?;
+        let (cells, lines) = read_cells(&path, ctx, self.keep_ids)?;
+        self.cells = cells;
         if let Some((i, j, h)) = deepest_overlap(&self.cells, ctx, max_overlap) {
-            // Data rows start on line 2.
             return Err(format!(
                 "{}: the cells on lines {} and {} overlap by {h:.3} d, more than max_overlap = {max_overlap} d{}",
                 self.path,
-                i + 2,
-                j + 2,
+                lines[i],
+                lines[j],
                 if from_guard {
                     " (by default the scenario's guard.max_overlap)"
                 } else {

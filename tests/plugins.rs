@@ -793,6 +793,12 @@ fn cells_from_file_takes_overlaps_up_to_the_runs_guard() {
     // Deeper than the guard's 0.5 d: refused, naming the limit and its source.
     let m = resolve_file(&pair(0.4), "", "").unwrap_err();
     assert!(m.contains("lines 2 and 3 overlap by 0.600 d"), "{m}");
+    // The lines are the file's, whatever stands between the rows.
+    let apart = format!(
+        "{HEADER}\n1099511627777,,A,0,0,0,1,\n\n3298534883329,,A,30,0,0,1,\n2199023255553,,A,0.4,0,0,1,\n"
+    );
+    let m = resolve_file(&apart, "", "").unwrap_err();
+    assert!(m.contains("lines 2 and 5 overlap by 0.600 d"), "{m}");
     assert!(
         m.contains("max_overlap = 0.5 d (by default the scenario's guard.max_overlap)"),
         "{m}"
