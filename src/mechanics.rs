@@ -649,7 +649,7 @@ impl ContactForces {
 
     /// The forces after divisions, from those of the evaluation just
     /// before them, when the list took the divisions in and nothing else
-    /// changed (see [`crate::neighbour_list::NeighbourList::patch`]): `rods`
+    /// changed (see [`crate::neighbour_list::NeighbourList::patch_forces`]): `rods`
     /// and `partners` are the list's now, and `touched` the sorted indices
     /// whose geometry or partners changed (the mothers, every partner of
     /// theirs, the daughters). Only the chunks that hold a touched rod, and

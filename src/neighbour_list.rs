@@ -843,19 +843,12 @@ impl NeighbourList {
         pool: Option<&Team>,
         f: impl Fn(usize, usize, Contact) -> Option<T> + Sync,
     ) -> Result<Vec<T>, GridError> {
-        self.update_on(state, law.width, pool)?;
-        let n = self.rods.len();
-        let (rods, source, partners) = (&self.rods, &self.source, self.partners_list());
-        let chunks = (0..n.div_ceil(KERNEL_CHUNK))
-            .map(|c| c * KERNEL_CHUNK..((c + 1) * KERNEL_CHUNK).min(n));
-        let parts = map_items(pool_for(pool, n), chunks, |range| {
-            let mut out = Vec::new();
+        self.collect_by_chunk(state, law, pool, |list, range, out| {
+            let (rods, source, partners) = (&list.rods, &list.source, list.partners_list());
             for_each_contact_from(rods, source, &partners, law, range, |i, j, c| {
                 out.extend(f(i, j, c))
             });
-            out
-        });
-        Ok(parts.into_iter().flatten().collect())
+        })
     }
 
     /// `f(i, j, overlap)` of every overlapping pair of `state` (packed
@@ -870,14 +863,8 @@ impl NeighbourList {
         pool: Option<&Team>,
         f: impl Fn(usize, usize, f64) -> Option<T> + Sync,
     ) -> Result<Vec<T>, GridError> {
-        self.update_on(state, law.width, pool)?;
-        let n = self.rods.len();
-        let (rods, source, start, partners) =
-            (&self.rods, &self.source, &self.start, &self.partners);
-        let chunks = (0..n.div_ceil(KERNEL_CHUNK))
-            .map(|c| c * KERNEL_CHUNK..((c + 1) * KERNEL_CHUNK).min(n));
-        let parts = map_items(pool_for(pool, n), chunks, |range| {
-            let mut out = Vec::new();
+        self.collect_by_chunk(state, law, pool, |list, range, out| {
+            let (rods, source) = (&list.rods, &list.source);
             let mut batch = PairBatch::default();
             let flush = |batch: &mut PairBatch, out: &mut Vec<T>| {
                 batch.evaluate(law);
@@ -890,14 +877,36 @@ impl NeighbourList {
                 batch.clear();
             };
             for k in range {
-                for &m in &partners[start[k] as usize..start[k + 1] as usize] {
+                for &m in &list.partners[list.start[k] as usize..list.start[k + 1] as usize] {
                     batch.push(rods, k as u32, m);
                     if batch.is_full() {
-                        flush(&mut batch, &mut out);
+                        flush(&mut batch, out);
                     }
                 }
             }
-            flush(&mut batch, &mut out);
+            flush(&mut batch, out);
+        })
+    }
+
+    /// The list made valid for `state`, then `visit(list, rods, out)` for
+    /// fixed chunks of its rods (sorted indices) on `pool`, each chunk's
+    /// results collected in chunk order: the visit's order, whatever the
+    /// number of threads.
+    fn collect_by_chunk<T: Send>(
+        &mut self,
+        state: &CellState,
+        law: &ContactLaw,
+        pool: Option<&Team>,
+        visit: impl Fn(&Self, std::ops::Range<usize>, &mut Vec<T>) + Sync,
+    ) -> Result<Vec<T>, GridError> {
+        self.update_on(state, law.width, pool)?;
+        let n = self.rods.len();
+        let list = &*self;
+        let chunks = (0..n.div_ceil(KERNEL_CHUNK))
+            .map(|c| c * KERNEL_CHUNK..((c + 1) * KERNEL_CHUNK).min(n));
+        let parts = map_items(pool_for(pool, n), chunks, |range| {
+            let mut out = Vec::new();
+            visit(list, range, &mut out);
             out
         });
         Ok(parts.into_iter().flatten().collect())
