@@ -1109,30 +1109,63 @@ impl PowerIteration {
         let mut sigma: f64 = 0.0;
         let mut last = 0.0;
         let mut stage = Vec::with_capacity(n);
+        let mut terms = vec![0.0; n];
         self.last_iterations = 0;
+        // The passes over the cells run in ranges on the pool; only the
+        // norm's sum runs in cell order, as a serial sum of the same terms
+        // (so the estimate has the same bits for any number of threads).
+        let team = dynamics.pool;
+        let pool = crate::mechanics::pool_for(team, n);
+        let mut nv = norm(&self.v);
         for k in 0..max_iterations {
-            let big = self
-                .v
-                .iter()
-                .zip(&state.len)
-                .map(|(&(p, t), &l)| p.length() + 0.5 * t.abs() * l)
-                .fold(0.0, f64::max);
+            let items = self.v.chunks(PASS_CHUNK).zip(state.len.chunks(PASS_CHUNK));
+            let big = map_items(pool, items, |(v, len)| {
+                v.iter()
+                    .zip(len)
+                    .map(|(&(p, t), &l)| p.length() + 0.5 * t.abs() * l)
+                    .fold(0.0, f64::max)
+            })
+            .into_iter()
+            .fold(0.0, f64::max);
             if !(big > 0.0 && big.is_finite()) {
                 break;
             }
             let eps = Self::PROBE / big;
-            for i in 0..n {
-                self.probe.pos[i] = state.pos[i] + eps * self.v[i].0;
-                self.probe.theta[i] = state.theta[i] + eps * self.v[i].1;
-            }
+            let items = self
+                .probe
+                .pos
+                .chunks_mut(PASS_CHUNK)
+                .zip(self.probe.theta.chunks_mut(PASS_CHUNK))
+                .enumerate();
+            let v = &self.v;
+            map_items(pool, items, |(c, (pos, theta))| {
+                let lo = c * PASS_CHUNK;
+                for (k, (pos, theta)) in pos.iter_mut().zip(theta.iter_mut()).enumerate() {
+                    *pos = state.pos[lo + k] + eps * v[lo + k].0;
+                    *theta = state.theta[lo + k] + eps * v[lo + k].1;
+                }
+            });
             let forces = dynamics.forces_at(&self.probe)?;
-            slopes(&self.probe, forces, friction, &mut stage);
+            slopes_on(&self.probe, forces, friction, &mut stage, team);
             self.last_iterations = k + 1;
-            let nv = norm(&self.v);
-            for i in 0..n {
-                self.v[i] = ((stage[i].0 - f0[i].0) / eps, (stage[i].1 - f0[i].1) / eps);
-            }
-            let ratio = norm(&self.v) / nv;
+            let items = self
+                .v
+                .chunks_mut(PASS_CHUNK)
+                .zip(terms.chunks_mut(PASS_CHUNK))
+                .enumerate();
+            let stage = &stage;
+            map_items(pool, items, |(c, (v, terms))| {
+                let lo = c * PASS_CHUNK;
+                for (k, (v, term)) in v.iter_mut().zip(terms.iter_mut()).enumerate() {
+                    let i = lo + k;
+                    *v = ((stage[i].0 - f0[i].0) / eps, (stage[i].1 - f0[i].1) / eps);
+                    let (wp, wt) = w(i);
+                    *term = wp * v.0.length_squared() + wt * v.1 * v.1;
+                }
+            });
+            let next = terms.iter().sum::<f64>().sqrt();
+            let ratio = next / nv;
+            nv = next;
             if !ratio.is_finite() {
                 break;
             }
@@ -1243,6 +1276,8 @@ pub struct AdaptiveRkc {
     previous: Option<(f64, f64)>,
     f1: Vec<(DVec2, f64)>,
     est: Vec<(DVec2, f64)>,
+    /// Each cell's error of the last trial step, in `d`.
+    cell_error: Vec<f64>,
 }
 
 /// Accepted steps between spectral-radius estimates (the RKC code's 25).
@@ -1276,6 +1311,7 @@ impl AdaptiveRkc {
             previous: None,
             f1: Vec::new(),
             est: Vec::new(),
+            cell_error: Vec::new(),
         }
     }
 
@@ -1378,18 +1414,39 @@ impl Stepper for AdaptiveRkc {
                 continue;
             };
             // SSV98: est = 0.8 (y_n − y_{n+1}) + 0.4 h (F_n + F_{n+1}), at rod points.
-            let (y0, f0) = (&self.stages.y0, &self.stages.f0);
-            let mut error: f64 = 0.0;
-            let mut sum_sq = 0.0;
-            self.est.clear();
+            let (y0, f0, f1) = (&self.stages.y0, &self.stages.f0, &self.f1);
             let first = self.order == RkcOrder::First;
             // First order: against the trapezoidal rule, (y_n − y_{n+1}) + h/2 (F_n + F_{n+1}).
             let (ca, cb) = if first { (1.0, 0.5) } else { (0.8, 0.4) };
-            for (i, (&(v0, w0), &(v1, w1))) in f0.iter().zip(&self.f1).enumerate() {
-                let er = ca * (y0.pos[i] - state.pos[i]) + cb * h * (v0 + v1);
-                let et = ca * (y0.theta[i] - state.theta[i]) + cb * h * (w0 + w1);
-                self.est.push((er, et));
-                let e = er.length() + 0.5 * et.abs() * y0.len[i];
+            // Each cell's error in ranges on the pool, then the reduction in
+            // cell order (the same bits for any number of threads).
+            let n = state.len();
+            self.est.resize(n, (DVec2::ZERO, 0.0));
+            self.cell_error.resize(n, 0.0);
+            let items = self
+                .est
+                .chunks_mut(PASS_CHUNK)
+                .zip(self.cell_error.chunks_mut(PASS_CHUNK))
+                .enumerate();
+            let state_now = &*state;
+            map_items(
+                crate::mechanics::pool_for(dynamics.pool, n),
+                items,
+                |(c, (est, cell_error))| {
+                    let lo = c * PASS_CHUNK;
+                    for (k, (est, e)) in est.iter_mut().zip(cell_error.iter_mut()).enumerate() {
+                        let i = lo + k;
+                        let ((v0, w0), (v1, w1)) = (f0[i], f1[i]);
+                        let er = ca * (y0.pos[i] - state_now.pos[i]) + cb * h * (v0 + v1);
+                        let et = ca * (y0.theta[i] - state_now.theta[i]) + cb * h * (w0 + w1);
+                        *est = (er, et);
+                        *e = er.length() + 0.5 * et.abs() * y0.len[i];
+                    }
+                },
+            );
+            let mut error: f64 = 0.0;
+            let mut sum_sq = 0.0;
+            for (i, &e) in self.cell_error.iter().enumerate() {
                 sum_sq += e * e;
                 if e > error {
                     error = e;
@@ -1738,6 +1795,68 @@ mod tests {
         }
         assert!((t - t_end).abs() < 1e-12, "landed at {t}, not {t_end}");
         (state, totals)
+    }
+
+    /// The spectral estimates (the Gershgorin bound and the power
+    /// iteration) and an adaptive-rkc1 step, whose error is reduced over
+    /// the cells, give the same bits on one thread and on two, in a colony
+    /// of several passes' ranges.
+    #[test]
+    fn the_spectral_estimates_and_an_adaptive_step_have_the_same_bits_on_any_number_of_threads() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(17);
+        let mut state = CellState::default();
+        let n = 2 * PASS_CHUNK + 611;
+        for _ in 0..n {
+            let p = DVec2::new(rng.random_range(0.0..95.0), rng.random_range(0.0..95.0));
+            state.push(
+                Entity::PLACEHOLDER,
+                p,
+                rng.random_range(-3.2..3.2),
+                rng.random_range(1.0..4.0),
+                1e-3,
+                0,
+            );
+        }
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let team = Team::new(2);
+        let run = |pool: Option<&Team>| {
+            let mut grid = crate::neighbours::NeighbourGrid::default();
+            grid.rebuild(&state, 1.0).unwrap();
+            let mut forces = ContactForces::default();
+            forces.compute(&grid, &law, pool);
+            let mut dynamics = Dynamics::new(&physics, &law, pool, &forces);
+            let bound = dynamics.stiffness_bound(&state).unwrap();
+            let mut f0 = Vec::new();
+            slopes(&state, &forces, physics.friction, &mut f0);
+            let mut power = PowerIteration::default();
+            let sigma = power
+                .estimate(&state, &f0, &mut dynamics, 50, 0.01)
+                .unwrap();
+            let mut stepper = AdaptiveRkc::new(1e-2, 0.05, 1e-9, 0.1).with_order(RkcOrder::First);
+            let mut next = state.clone();
+            let report = stepper.step(&mut next, &mut dynamics, 1.0).unwrap();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let xy: Vec<f64> = next.pos.iter().flat_map(|p| [p.x, p.y]).collect();
+            (
+                (bound.to_bits(), sigma.to_bits(), power.last_iterations),
+                (report.dt.to_bits(), report.rejected, report.evaluations),
+                (stepper.last_error.to_bits(), stepper.last_error_cell),
+                (bits(&xy), bits(&next.theta)),
+            )
+        };
+        let serial = run(None);
+        assert!(
+            serial.0.2 >= 3,
+            "the iteration stopped after {} passes",
+            serial.0.2
+        );
+        let (bound, sigma) = (f64::from_bits(serial.0.0), f64::from_bits(serial.0.1));
+        assert!(
+            bound > 0.0 && sigma > 0.0 && serial.1.2 > 1,
+            "{bound} {sigma}"
+        );
+        assert_eq!(serial, run(Some(&team)));
     }
 
     #[derive(Default, Debug)]

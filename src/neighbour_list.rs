@@ -843,12 +843,17 @@ impl NeighbourList {
         pool: Option<&Team>,
         f: impl Fn(usize, usize, Contact) -> Option<T> + Sync,
     ) -> Result<Vec<T>, GridError> {
-        self.collect_by_chunk(state, law, pool, |list, range, out| {
+        let parts = self.collect_by_chunk(state, law, pool, |list, range, out| {
             let (rods, source, partners) = (&list.rods, &list.source, list.partners_list());
             for_each_contact_from(rods, source, &partners, law, range, |i, j, c| {
                 out.extend(f(i, j, c))
             });
-        })
+        })?;
+        let mut all = Vec::with_capacity(parts.iter().map(Vec::len).sum());
+        for part in parts {
+            all.extend(part);
+        }
+        Ok(all)
     }
 
     /// `f(i, j, overlap)` of every overlapping pair of `state` (packed
@@ -856,14 +861,15 @@ impl NeighbourList {
     /// [`Self::collect_contacts`], with the same overlaps to the bit: the
     /// pairs go through the force kernel's vector lanes
     /// ([`crate::contact_batch`]) instead of the scalar law one at a time.
+    /// The results come chunk by chunk, not copied into one buffer.
     pub fn collect_overlaps<T: Send + 'static>(
         &mut self,
         state: &CellState,
         law: &ContactLaw,
         pool: Option<&Team>,
         f: impl Fn(usize, usize, f64) -> Option<T> + Sync,
-    ) -> Result<Vec<T>, GridError> {
-        self.collect_by_chunk(state, law, pool, |list, range, out| {
+    ) -> Result<std::iter::Flatten<std::vec::IntoIter<Vec<T>>>, GridError> {
+        let parts = self.collect_by_chunk(state, law, pool, |list, range, out| {
             let (rods, source) = (&list.rods, &list.source);
             let mut batch = PairBatch::default();
             let flush = |batch: &mut PairBatch, out: &mut Vec<T>| {
@@ -885,31 +891,33 @@ impl NeighbourList {
                 }
             }
             flush(&mut batch, out);
-        })
+        })?;
+        Ok(parts.into_iter().flatten())
     }
 
     /// The list made valid for `state`, then `visit(list, rods, out)` for
-    /// fixed chunks of its rods (sorted indices) on `pool`, each chunk's
-    /// results collected in chunk order: the visit's order, whatever the
-    /// number of threads.
+    /// fixed chunks of its rods (sorted indices) on `pool`: each chunk's
+    /// results, in chunk order (the visit's order, whatever the number of
+    /// threads). A chunk's buffer has room for a result per listed pair, so
+    /// it is never reallocated.
     fn collect_by_chunk<T: Send>(
         &mut self,
         state: &CellState,
         law: &ContactLaw,
         pool: Option<&Team>,
         visit: impl Fn(&Self, std::ops::Range<usize>, &mut Vec<T>) + Sync,
-    ) -> Result<Vec<T>, GridError> {
+    ) -> Result<Vec<Vec<T>>, GridError> {
         self.update_on(state, law.width, pool)?;
         let n = self.rods.len();
         let list = &*self;
         let chunks = (0..n.div_ceil(KERNEL_CHUNK))
             .map(|c| c * KERNEL_CHUNK..((c + 1) * KERNEL_CHUNK).min(n));
-        let parts = map_items(pool_for(pool, n), chunks, |range| {
-            let mut out = Vec::new();
+        Ok(map_items(pool_for(pool, n), chunks, |range| {
+            let listed = (list.start[range.end] - list.start[range.start]) as usize;
+            let mut out = Vec::with_capacity(listed);
             visit(list, range, &mut out);
             out
-        });
-        Ok(parts.into_iter().flatten().collect())
+        }))
     }
 
     /// Call `f(i, j, contact)` for every overlapping pair of `state` (packed
@@ -1576,7 +1584,8 @@ mod tests {
                 .unwrap();
             let lanes = list
                 .collect_overlaps(&state, &law, pool, |i, j, h| Some((i, j, h.to_bits())))
-                .unwrap();
+                .unwrap()
+                .collect::<Vec<_>>();
             assert!(scalar.len() > 2000, "{} contacts", scalar.len());
             assert_eq!(lanes, scalar);
         }
