@@ -232,8 +232,10 @@ pub struct StepReport {
     /// (see [`Dynamics::take_scratch`]).
     pub forces_at_end: bool,
     /// Whether the step found every position, angle and length it wrote
-    /// finite (forward Euler checks in its update's pass); the engine checks
-    /// the result itself otherwise, before writing it back.
+    /// finite (forward Euler checks in its update's pass; adaptive RKC's
+    /// evaluation at the result rejects a trial with a non-finite value);
+    /// the engine checks the result itself otherwise, before writing it
+    /// back.
     pub checked_finite: bool,
 }
 
@@ -1496,7 +1498,9 @@ impl Stepper for AdaptiveRkc {
                     rejected,
                     max_move,
                     forces_at_end: true,
-                    checked_finite: false,
+                    // The evaluation at the result checked every value
+                    // (a non-finite one rejected the trial).
+                    checked_finite: true,
                 });
             }
             rejected += 1;
@@ -1787,6 +1791,11 @@ mod tests {
             forces.compute(&grid, &law, None);
             let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
             let r = stepper.step(&mut state, &mut dynamics, t_end - t).unwrap();
+            // The engine skips its own search for non-finite values after
+            // a step that says it checked them.
+            if r.checked_finite {
+                assert!((0..state.len()).all(|i| state.is_finite_at(i)));
+            }
             t += r.dt;
             totals.steps += 1;
             totals.rejected += r.rejected as u64;
