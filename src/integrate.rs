@@ -692,6 +692,10 @@ struct Stage {
     gamma_t: f64,
     h: f64,
     friction: f64,
+    /// First-order stages: `c0` and `gamma_t` are zero, so the terms of
+    /// `Y0` and `F0` are left out (they add only zeros) and their arrays
+    /// are not read.
+    first: bool,
 }
 
 impl Stage {
@@ -736,14 +740,25 @@ impl Stage {
             gamma_t,
             h,
             friction,
+            first,
         } = *self;
         let (n, hi) = (pos2.len(), lo + pos2.len());
         let (theta2, len2) = (&mut theta2[..n], &mut len2[..n]);
-        let (y0_pos, y0_theta) = (&y0.pos[lo..hi], &y0.theta[lo..hi]);
-        let (y0_len, y0_rate) = (&y0.len[lo..hi], &y0.rate[lo..hi]);
+        let y0_rate = &y0.rate[lo..hi];
         let (one_pos, one_theta, one_len) =
             (&one.pos[lo..hi], &one.theta[lo..hi], &one.len[lo..hi]);
-        let (force, torque, f0) = (&forces.force[lo..hi], &forces.torque[lo..hi], &f0[lo..hi]);
+        let (force, torque) = (&forces.force[lo..hi], &forces.torque[lo..hi]);
+        if first {
+            for k in 0..n {
+                let (fv, fw) = motion(force[k], torque[k], one_len[k], friction);
+                pos2[k] = mu * one_pos[k] + nu * pos2[k] + mu_t * h * fv;
+                theta2[k] = mu * one_theta[k] + nu * theta2[k] + mu_t * h * fw;
+                len2[k] = mu * one_len[k] + nu * len2[k] + mu_t * h * y0_rate[k];
+            }
+            return;
+        }
+        let (y0_pos, y0_theta, y0_len) = (&y0.pos[lo..hi], &y0.theta[lo..hi], &y0.len[lo..hi]);
+        let f0 = &f0[lo..hi];
         for k in 0..n {
             let (fv, fw) = motion(force[k], torque[k], one_len[k], friction);
             let (gv, gw) = f0[k];
@@ -887,13 +902,19 @@ impl RkcStages {
                 gamma_t,
                 h,
                 friction,
+                first,
             };
             map_items(pool, items, |(c, (pos2, theta2, len2, _))| {
                 stage.apply((pos2, theta2, len2), y0, one, forces, f0, c * PASS_CHUNK);
             });
             std::mem::swap(prev, prev2);
         }
-        let (y0, prev) = (&*y0, &*prev);
+        // The last stage's positions and angles become the result (the
+        // buffers trade places: the next trial writes all of `prev`).
+        assert_eq!(state.len(), n, "the step's cells are its start's");
+        std::mem::swap(&mut state.pos, &mut prev.pos);
+        std::mem::swap(&mut state.theta, &mut prev.theta);
+        let y0 = &*y0;
         let items = state.chunks_mut(PASS_CHUNK).enumerate();
         let moves = map_items(pool, items, |(c, (pos, theta, len, _))| {
             let (lo, m) = (c * PASS_CHUNK, pos.len());
@@ -901,15 +922,12 @@ impl RkcStages {
             on_widest(
                 #[inline(always)]
                 || {
-                    let (theta, len) = (&mut theta[..m], &mut len[..m]);
+                    let (pos, theta, len) = (&pos[..m], &theta[..m], &mut len[..m]);
                     let (y0_pos, y0_theta) = (&y0.pos[lo..hi], &y0.theta[lo..hi]);
                     let (y0_len, y0_rate) = (&y0.len[lo..hi], &y0.rate[lo..hi]);
-                    let (last_pos, last_theta) = (&prev.pos[lo..hi], &prev.theta[lo..hi]);
                     largest_of(m, |k| {
-                        let dr = (last_pos[k] - y0_pos[k]).length();
-                        let dth = (last_theta[k] - y0_theta[k]).abs();
-                        pos[k] = last_pos[k];
-                        theta[k] = last_theta[k];
+                        let dr = (pos[k] - y0_pos[k]).length();
+                        let dth = (theta[k] - y0_theta[k]).abs();
                         // Growth is linear: exact, whatever the stages did with rounding.
                         len[k] = y0_len[k] + h * y0_rate[k];
                         outline_move(dr, dth, y0_len[k], width)
@@ -1622,6 +1640,7 @@ mod tests {
             gamma_t: -0.2,
             h: 0.03,
             friction: 1.0,
+            first: false,
         };
         let run = |width: usize| {
             let mut euler = y0.clone();
@@ -1658,6 +1677,47 @@ mod tests {
         for width in [4, 8] {
             if width <= crate::contact_batch::vector_width() {
                 assert!(run(width) == two_lanes, "{width} lanes differ from 2");
+            }
+        }
+        // A first-order stage leaves out the Y0 and F0 terms, whose
+        // coefficients are zero: the same bits as the whole combination.
+        let combine = |stage: &Stage, width: usize| {
+            let mut next = two.clone();
+            let (pos, theta, len, _) = next.chunks_mut(n).next().unwrap();
+            crate::contact_batch::on_width(width, || {
+                stage.apply_lanes((pos, theta, len), &y0, &one, &forces, &f0, 0)
+            });
+            (next.pos, next.theta, next.len)
+        };
+        let whole = Stage {
+            c0: 0.0,
+            gamma_t: -0.0 * stage.mu_t,
+            ..stage
+        };
+        let first = Stage {
+            first: true,
+            ..whole
+        };
+        for width in [2, 4, 8] {
+            if width <= crate::contact_batch::vector_width() {
+                let (a, b) = (combine(&whole, width), combine(&first, width));
+                assert!(
+                    a.0.iter()
+                        .zip(&b.0)
+                        .all(|(p, q)| p.x.to_bits() == q.x.to_bits()
+                            && p.y.to_bits() == q.y.to_bits())
+                );
+                assert!(
+                    a.1.iter()
+                        .zip(&b.1)
+                        .all(|(p, q)| p.to_bits() == q.to_bits())
+                );
+                assert!(
+                    a.2.iter()
+                        .zip(&b.2)
+                        .all(|(p, q)| p.to_bits() == q.to_bits())
+                );
+                assert_ne!(a.1, two.theta, "the stage changed nothing");
             }
         }
         // The largest move is the largest of the cells' own, NaNs dropped.
