@@ -284,29 +284,27 @@ pub fn fill_rods(
     /// Cells ahead whose angle is fetched.
     const AHEAD: usize = 16;
     let (mut theta, mut sin, mut cos) = ([0.0; BATCH], [0.0; BATCH], [0.0; BATCH]);
+    let (mut pos, mut len) = ([DVec2::ZERO; BATCH], [0.0; BATCH]);
     for (b, rods) in rods.chunks_mut(BATCH).enumerate() {
         let m = rods.len();
-        for (j, theta) in theta[..m].iter_mut().enumerate() {
-            let i = cell(b * BATCH + j);
-            if ahead {
-                // The position and length are read after this batch's sines.
-                prefetch(&state.pos[i]);
-                prefetch(&state.len[i]);
-                if j + AHEAD < m {
-                    prefetch(&state.theta[cell(b * BATCH + j + AHEAD)]);
-                }
+        // The batch's cells gathered once, then the rods built from
+        // contiguous copies (no second lookup through `cell`).
+        for j in 0..m {
+            if ahead && j + AHEAD < m {
+                let a = cell(b * BATCH + j + AHEAD);
+                prefetch(&state.theta[a]);
+                prefetch(&state.pos[a]);
+                prefetch(&state.len[a]);
             }
-            *theta = state.theta[i];
+            let i = cell(b * BATCH + j);
+            theta[j] = state.theta[i];
+            pos[j] = state.pos[i];
+            len[j] = state.len[i];
         }
         crate::trig::sin_cos_slice(&theta[..m], &mut sin[..m], &mut cos[..m]);
+        let (pos, len, sin, cos) = (&pos[..m], &len[..m], &sin[..m], &cos[..m]);
         for (j, rod) in rods.iter_mut().enumerate() {
-            let i = cell(b * BATCH + j);
-            *rod = Rod::with_axis(
-                state.pos[i],
-                DVec2::new(cos[j], sin[j]),
-                state.len[i],
-                width,
-            );
+            *rod = Rod::with_axis(pos[j], DVec2::new(cos[j], sin[j]), len[j], width);
         }
     }
 }
