@@ -569,14 +569,17 @@ pub fn rebuild_neighbour_grid(
         carry.reuses += 1;
     } else {
         let only_mothers = same_law
-            && changed.is_some_and(|changed| {
+            && changed.as_ref().is_some_and(|changed| {
                 changed.iter().all(|&i| {
                     let e = state.entity[i];
                     divisions.0.iter().any(|d| d.mother == e)
                 })
             });
         list.note_divisions(divisions.0.drain(..));
-        if let Err(e) = list.update_on(&state, physics.width, workers.pool.as_ref()) {
+        // The list's last update was at the cells as carried (the step's
+        // result): only the changed cells and the new ones need a look.
+        let known = changed.as_deref().filter(|_| same_law);
+        if let Err(e) = list.update_known(&state, physics.width, workers.pool.as_ref(), known) {
             failure.0.get_or_insert(e.to_string());
         }
         carry.patch = only_mothers;

@@ -376,11 +376,48 @@ impl NeighbourList {
         width: f64,
         pool: Option<&Team>,
     ) -> Result<(), GridError> {
+        self.update_known(state, width, pool, None)
+    }
+
+    /// [`Self::update_on`], told what changed since the last update:
+    /// with `Some(changed)`, the caller vouches that the cells the list
+    /// holds are `state`'s first ones, with the values of the last update
+    /// but for the packed indices `changed`, and that any cells after them
+    /// are new (the engine knows it after a step that ended with an
+    /// evaluation at its result, see [`crate::engine::pack_cells`]). Then
+    /// only those cells are checked and only their rods filled again (the
+    /// same rods, verdicts and pairs as a full update). `None` is a full
+    /// update.
+    pub fn update_known(
+        &mut self,
+        state: &CellState,
+        width: f64,
+        pool: Option<&Team>,
+        changed: Option<&[usize]>,
+    ) -> Result<(), GridError> {
         self.divided = None;
         let version = self.version;
-        let mut verdict = self.check(state, width, pool)?;
+        let old = self.entities.len();
+        let n = state.len();
+        // The cells to look at when the caller says what changed, in
+        // packed order: the changed ones, then the new ones.
+        let known: Option<Vec<usize>> = changed
+            .filter(|c| {
+                n >= old
+                    && self.rods.len() == old
+                    && self.reference.pos.len() == old
+                    && c.windows(2).all(|w| w[0] < w[1])
+                    && c.last().is_none_or(|&i| i < old)
+            })
+            .map(|c| c.iter().copied().chain(old..n).collect());
+        let check = |list: &Self| match &known {
+            Some(cells) => list.check_cells(state, width, cells),
+            None => list.check(state, width, pool),
+        };
+        let mut verdict = check(self)?;
         let pending = std::mem::take(&mut self.pending);
         let mut divided = Some(Vec::new());
+        let mut rebuilt = false;
         if !(verdict.same_cells && verdict.over.is_empty()) {
             let mut kept = true;
             if !verdict.same_cells {
@@ -392,7 +429,7 @@ impl NeighbourList {
                     None => false,
                 };
                 if kept {
-                    verdict = self.check(state, width, pool)?;
+                    verdict = check(self)?;
                     kept = verdict.same_cells;
                 }
             }
@@ -403,21 +440,65 @@ impl NeighbourList {
             if !kept {
                 divided = None;
                 self.rebuild_on(state, width, pool)?;
+                rebuilt = true;
             }
         }
-        let n = state.len();
         self.rods
             .resize(n, Rod::new(glam::DVec2::ZERO, 0.0, width, width));
-        let (source, ahead) = (&self.source, self.scattered && n >= PREFETCH_MIN_CELLS);
-        let items = self
-            .rods
-            .chunks_mut(PASS_CHUNK)
-            .zip(source.chunks(PASS_CHUNK));
-        map_items(pool_for(pool, n), items, |(rods, source)| {
-            fill_rods(rods, |k| source[k] as usize, state, width, ahead);
-        });
+        match known.filter(|_| !rebuilt) {
+            // The other rods are the last update's, at the same values.
+            Some(cells) => {
+                for i in cells {
+                    let k = self.rank[i] as usize;
+                    self.rods[k] = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
+                }
+            }
+            None => {
+                let (source, ahead) = (&self.source, self.scattered && n >= PREFETCH_MIN_CELLS);
+                let items = self
+                    .rods
+                    .chunks_mut(PASS_CHUNK)
+                    .zip(source.chunks(PASS_CHUNK));
+                map_items(pool_for(pool, n), items, |(rods, source)| {
+                    fill_rods(rods, |k| source[k] as usize, state, width, ahead);
+                });
+            }
+        }
         self.divided = divided.map(|touched| (version, touched));
         Ok(())
+    }
+
+    /// [`Self::check`] for a state that differs from the last update's
+    /// only at `cells` (packed indices, ascending; cells the list does not
+    /// hold yet come last): the others were finite and within half the
+    /// skin then, and are the same now.
+    fn check_cells(
+        &self,
+        state: &CellState,
+        width: f64,
+        cells: &[usize],
+    ) -> Result<Verdict, GridError> {
+        let n = state.len();
+        if let Some(&i) = cells.iter().filter(|&&i| !state.is_finite_at(i)).min() {
+            return Err(GridError::NonFinite { index: i });
+        }
+        let same_cells = self.entities.len() == n && self.reference.pos.len() == n;
+        let mut over = Vec::new();
+        if same_cells {
+            let (limit, r) = (0.5 * self.skin * width, &self.reference);
+            for &i in cells {
+                let moved = axis_move(
+                    (state.pos[i], state.theta[i], state.len[i]),
+                    (r.pos[i], r.theta[i], r.len[i]),
+                    width,
+                );
+                if moved + r.slack[i] > limit && over.len() <= MAX_RELISTED {
+                    over.push(i as u32);
+                }
+            }
+            over.sort_unstable();
+        }
+        Ok(Verdict { same_cells, over })
     }
 
     /// Note the divisions since the last update: if they are what changed
@@ -1148,6 +1229,115 @@ mod tests {
                 "{what}, cell {i}: {df} {dt}"
             );
         }
+    }
+
+    /// An update told which cells changed (and which are new) leaves the
+    /// list exactly as a full update does, whether it takes divisions in,
+    /// lists cells again or rebuilds, and reports the same non-finite cell.
+    #[test]
+    fn an_update_told_what_changed_is_a_full_update() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut state = cluster(9, 600);
+        let mut full = NeighbourList::new(0.2);
+        full.update(&state, 1.0).unwrap();
+        let mut known = full.clone();
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(33);
+        let mut next = 20_000;
+        let (mut relisted, mut rebuilt) = (false, false);
+        for round in 0..60 {
+            let old = state.len();
+            let mut changed = Vec::new();
+            let mut divisions = Vec::new();
+            if round % 2 == 0 {
+                for _ in 0..rng.random_range(1..4) {
+                    let i = rng.random_range(0..old);
+                    if state.len[i] < 2.0 || changed.contains(&i) {
+                        continue;
+                    }
+                    divisions.push(divide(&mut state, i, next));
+                    next += 1;
+                    changed.push(i);
+                }
+            }
+            // A few cells moved: most a little, some past half the skin;
+            // now and then more than can be listed again.
+            let moved = if round % 7 == 6 {
+                3 * MAX_RELISTED
+            } else {
+                rng.random_range(0..4)
+            };
+            for _ in 0..moved {
+                let i = rng.random_range(0..old);
+                let far = if rng.random_range(0..3) == 0 {
+                    0.4
+                } else {
+                    0.02
+                };
+                state.pos[i] +=
+                    DVec2::new(rng.random_range(-far..far), rng.random_range(-far..far));
+                state.theta[i] += rng.random_range(-0.01..0.01);
+                if !changed.contains(&i) {
+                    changed.push(i);
+                }
+            }
+            changed.sort_unstable();
+            full.note_divisions(divisions.clone());
+            known.note_divisions(divisions);
+            let (a, b) = (full.rebuilds, full.relisted);
+            full.update(&state, 1.0).unwrap();
+            known
+                .update_known(&state, 1.0, None, Some(&changed))
+                .unwrap();
+            relisted |= full.relisted > b;
+            rebuilt |= full.rebuilds > a;
+            let what = format!("round {round}");
+            assert_eq!(known.rods, full.rods, "{what}: rods");
+            assert_eq!(
+                (&known.start, &known.partners, &known.source, &known.rank),
+                (&full.start, &full.partners, &full.source, &full.rank),
+                "{what}: pairs"
+            );
+            assert_eq!(known.entities, full.entities, "{what}");
+            let bits = |r: &Reference| -> Vec<u64> {
+                (r.pos.iter().flat_map(|p| [p.x, p.y]))
+                    .chain(r.theta.iter().chain(&r.len).chain(&r.slack).copied())
+                    .map(f64::to_bits)
+                    .collect()
+            };
+            assert_eq!(
+                bits(&known.reference),
+                bits(&full.reference),
+                "{what}: references"
+            );
+            assert_eq!(
+                (
+                    known.rebuilds,
+                    known.relisted,
+                    known.patched,
+                    &known.divided
+                ),
+                (full.rebuilds, full.relisted, full.patched, &full.divided),
+                "{what}"
+            );
+            let mut by_list = ContactForces::default();
+            known.evaluate(&law, None, &mut by_list);
+            assert_forces_match_a_grid(&state, &by_list, &what);
+        }
+        assert!(
+            relisted && rebuilt,
+            "relisted {relisted}, rebuilt {rebuilt}"
+        );
+        // A non-finite value among the changed cells: the same error.
+        let i = state.len() / 2;
+        state.theta[i] = f64::NAN;
+        let e = full.clone().update(&state, 1.0).unwrap_err();
+        assert_eq!(
+            known
+                .update_known(&state, 1.0, None, Some(&[i]))
+                .unwrap_err(),
+            e
+        );
+        assert_eq!(e, GridError::NonFinite { index: i });
     }
 
     #[test]
