@@ -578,23 +578,9 @@ impl ContactForces {
         if self.chunks.len() < chunks {
             self.chunks.resize_with(chunks, ChunkScratch::default);
         }
-        let work = self
-            .sorted
-            .chunks_mut(KERNEL_CHUNK)
-            .zip(self.chunks.iter_mut())
-            .enumerate();
-        // Chunks go to tasks in contiguous groups (crate::parallel), so a
-        // task's rods are near each other in the grid's sorted order.
         let pool = pool_for(pool, n);
         let ahead = n >= self.prefetch_from.unwrap_or(PREFETCH_MIN_CELLS);
-        crate::parallel::map_items(pool, work, |(c, (out, scratch))| {
-            let base = c * KERNEL_CHUNK;
-            let how = Pass {
-                by_chunk: pool.is_some(),
-                ahead,
-            };
-            chunk_contacts(rods, partners, law, base, out, scratch, how);
-        });
+        self.evaluate_chunks(rods, partners, law, pool, ahead, None);
         // The reactions across chunks, added in chunk order and each
         // chunk's in evaluation order, as one serial loop over every chunk's
         // lists would add them. A rod of chunk t gets such reactions from
@@ -714,20 +700,7 @@ impl ContactForces {
             self.chunks.resize_with(chunks, ChunkScratch::default);
         }
         let ahead = n >= self.prefetch_from.unwrap_or(PREFETCH_MIN_CELLS);
-        let evaluate = |forces: &mut Self, which: &[bool]| {
-            let work = forces
-                .sorted
-                .chunks_mut(KERNEL_CHUNK)
-                .zip(forces.chunks.iter_mut())
-                .enumerate()
-                .filter(|(c, _)| which[*c]);
-            crate::parallel::map_items(pool, work, |(c, (out, scratch))| {
-                let base = c * KERNEL_CHUNK;
-                let how = Pass { by_chunk, ahead };
-                chunk_contacts(rods, partners, law, base, out, scratch, how);
-            });
-        };
-        evaluate(self, &again);
+        self.evaluate_chunks(rods, partners, law, pool, ahead, Some(&again));
         // A dirty chunk's reactions may land on a chunk they missed before.
         let mut more = vec![false; chunks];
         for c in (0..chunks).filter(|&c| dirty[c]) {
@@ -737,7 +710,7 @@ impl ContactForces {
             *m &= !*a;
         }
         if more.contains(&true) {
-            evaluate(self, &more);
+            self.evaluate_chunks(rods, partners, law, pool, ahead, Some(&more));
             for (a, m) in again.iter_mut().zip(&more) {
                 *a |= *m;
             }
@@ -777,6 +750,35 @@ impl ContactForces {
         self.listed = Some((n, by_chunk));
         self.gather(rank, pool, ahead);
         true
+    }
+
+    /// Evaluate the kernel chunks of `rods` that `which` marks (every
+    /// chunk with `None`) on `pool`, each into its part of the sorted sums
+    /// and its scratch; the chunks must be allocated. Chunks go to tasks in
+    /// contiguous groups (crate::parallel), so a task's rods are near each
+    /// other in the sorted order.
+    fn evaluate_chunks(
+        &mut self,
+        rods: &[Rod],
+        partners: Partners<'_>,
+        law: &ContactLaw,
+        pool: Option<&Team>,
+        ahead: bool,
+        which: Option<&[bool]>,
+    ) {
+        let how = Pass {
+            by_chunk: pool.is_some(),
+            ahead,
+        };
+        let work = self
+            .sorted
+            .chunks_mut(KERNEL_CHUNK)
+            .zip(self.chunks.iter_mut())
+            .enumerate()
+            .filter(|(c, _)| which.is_none_or(|which| which[*c]));
+        crate::parallel::map_items(pool, work, |(c, (out, scratch))| {
+            chunk_contacts(rods, partners, law, c * KERNEL_CHUNK, out, scratch, how);
+        });
     }
 
     /// The summed forces, in sorted order, back to packed order: a gather

@@ -189,8 +189,6 @@ impl NeighbourList {
         // Whether the cells are the list's is decided chunk by chunk, in
         // the same pass (a comparison of every entity is not free).
         let same_count = self.entities.len() == n && self.reference.pos.len() == n;
-        let limit = 0.5 * self.skin * width;
-        let r = &self.reference;
         let starts = (0..n).step_by(PASS_CHUNK);
         let parts = map_items(pool_for(pool, n), starts, |lo| {
             let hi = (lo + PASS_CHUNK).min(n);
@@ -209,15 +207,8 @@ impl NeighbourList {
                 if !state.is_finite_at(i) {
                     return Err(GridError::NonFinite { index: i });
                 }
-                if same && over.len() <= MAX_RELISTED {
-                    let moved = axis_move(
-                        (state.pos[i], state.theta[i], state.len[i]),
-                        (r.pos[i], r.theta[i], r.len[i]),
-                        width,
-                    );
-                    if moved + r.slack[i] > limit {
-                        over.push(i as u32);
-                    }
+                if same && over.len() <= MAX_RELISTED && self.is_past_half_skin(state, width, i) {
+                    over.push(i as u32);
                 }
             }
             Ok((same, over))
@@ -485,20 +476,27 @@ impl NeighbourList {
         let same_cells = self.entities.len() == n && self.reference.pos.len() == n;
         let mut over = Vec::new();
         if same_cells {
-            let (limit, r) = (0.5 * self.skin * width, &self.reference);
+            // `cells` ascend, so these are the first ones in packed order.
             for &i in cells {
-                let moved = axis_move(
-                    (state.pos[i], state.theta[i], state.len[i]),
-                    (r.pos[i], r.theta[i], r.len[i]),
-                    width,
-                );
-                if moved + r.slack[i] > limit && over.len() <= MAX_RELISTED {
+                if over.len() <= MAX_RELISTED && self.is_past_half_skin(state, width, i) {
                     over.push(i as u32);
                 }
             }
-            over.sort_unstable();
         }
         Ok(Verdict { same_cells, over })
+    }
+
+    /// Whether cell `i`'s axis moved, with its slack, past half the skin
+    /// since its reference ([`Self::check`]'s test, one cell at a time).
+    #[inline]
+    fn is_past_half_skin(&self, state: &CellState, width: f64, i: usize) -> bool {
+        let r = &self.reference;
+        let moved = axis_move(
+            (state.pos[i], state.theta[i], state.len[i]),
+            (r.pos[i], r.theta[i], r.len[i]),
+            width,
+        );
+        moved + r.slack[i] > 0.5 * self.skin * width
     }
 
     /// Note the divisions since the last update: if they are what changed
