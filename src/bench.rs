@@ -231,6 +231,9 @@ pub struct BenchRow {
     pub cell_order: &'static str,
     /// Reorders of the cells in the ECS tables during the timed steps.
     pub reorders: u64,
+    /// What the caches held at each timed step's start ([`Caches`]):
+    /// `warm` or `cold`.
+    pub caches: &'static str,
 }
 
 fn scenario_text(division_time: f64, stepper: &str, extra: &str, guard: &str) -> String {
@@ -310,12 +313,14 @@ pub fn grow_colonies(
 
 /// Time `min_seconds` (at least `min_steps` steps) of full steps from
 /// `cells` on `threads` threads, with the cells kept in the neighbour
-/// list's order (`spatial`, the default of a run) or in spawn order.
+/// list's order (`spatial`, the default of a run) or in spawn order, and
+/// each step finding the caches as the last one left them or emptied
+/// ([`Caches`]).
 pub fn time_steps(
     colony: &Colony,
     stepper: &crate::scenario::StepperSpec,
     threads: usize,
-    spatial: bool,
+    (spatial, caches): (bool, Caches),
     (min_steps, min_seconds): (u64, f64),
 ) -> Result<BenchRow, RunError> {
     let text = scenario_text(
@@ -340,15 +345,21 @@ pub fn time_steps(
     };
     let reorders_before = world.resource::<crate::order::CellOrder>().reorders;
     let t_start = world.resource::<SimClock>().t;
+    let mut evictor = (caches == Caches::Cold).then(|| Evictor::new(threads));
     let start = Instant::now();
     let mut steps = 0;
     let mut cell_steps = 0u64;
+    let mut wall = 0.0;
     while steps < min_steps || start.elapsed().as_secs_f64() < min_seconds {
         cell_steps += world.resource::<CellCount>().0 as u64;
+        if let Some(e) = &mut evictor {
+            e.run(world.resource::<crate::engine::Workers>().pool.as_ref());
+        }
+        let step = Instant::now();
         world.run_schedule(SimStep);
+        wall += step.elapsed().as_secs_f64();
         steps += 1;
     }
-    let wall = start.elapsed().as_secs_f64();
     let mean_dt = (world.resource::<SimClock>().t - t_start) / steps.max(1) as f64;
     if let Some(e) = world.resource::<crate::growth::SimFailure>().0.clone() {
         return Err(RunError::Simulation(e));
@@ -356,7 +367,7 @@ pub fn time_steps(
     let t = world.resource::<StageTimes>().clone();
     let share = |d: std::time::Duration| d.as_secs_f64() / wall;
     let n_cells = world.resource::<CellCount>().0;
-    let kernel_s = time_kernel(world, min_steps, min_seconds / 3.0);
+    let kernel_s = time_kernel(world, min_steps, min_seconds / 3.0, evictor.as_mut());
     let evaluations = t.evaluations.max(1) as f64;
     // One frame's measurements on this colony, timed on its own (its files
     // go to a scratch folder).
@@ -434,13 +445,20 @@ pub fn time_steps(
         mean_dt,
         cell_order: if spatial { "spatial" } else { "spawn" },
         reorders: world.resource::<crate::order::CellOrder>().reorders - reorders_before,
+        caches: caches.name(),
     })
 }
 
 /// Wall seconds of one bare force-kernel evaluation: the run's neighbour
 /// list, as the last step left it, evaluated over and over on the run's
-/// threads (at least `min_evals` times and `min_seconds`).
-fn time_kernel(world: &mut World, min_evals: u64, min_seconds: f64) -> f64 {
+/// threads (at least `min_evals` times and `min_seconds`), each after
+/// emptying the caches with `evictor` if given (not timed).
+fn time_kernel(
+    world: &mut World,
+    min_evals: u64,
+    min_seconds: f64,
+    mut evictor: Option<&mut Evictor>,
+) -> f64 {
     let law = world.resource::<crate::engine::Law>().0;
     let mut out = crate::mechanics::ContactForces::default();
     let list = world.resource::<crate::neighbour_list::NeighbourList>();
@@ -448,23 +466,144 @@ fn time_kernel(world: &mut World, min_evals: u64, min_seconds: f64) -> f64 {
     list.evaluate(&law, pool, &mut out); // sizes the buffers
     let start = Instant::now();
     let mut evals = 0u64;
+    let mut spent = 0.0;
     while evals < min_evals.max(3) || start.elapsed().as_secs_f64() < min_seconds {
+        if let Some(e) = evictor.as_deref_mut() {
+            e.run(pool);
+        }
+        let one = Instant::now();
         list.evaluate(&law, pool, &mut out);
+        spent += one.elapsed().as_secs_f64();
         evals += 1;
     }
     std::hint::black_box(&out);
-    start.elapsed().as_secs_f64() / evals as f64
+    spent / evals as f64
+}
+
+/// What the caches hold when a timed step (or bare kernel evaluation)
+/// starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Caches {
+    /// What the step before left there, as in a run.
+    Warm,
+    /// Nothing of the colony's: every thread has just read and written a
+    /// buffer of twice the last-level cache (not timed), so the step reads
+    /// its data from memory at any colony size. Timed so, the cost per
+    /// cell-step against N shows the work's growth without the small
+    /// colonies' advantage of fitting in cache.
+    Cold,
+}
+
+impl Caches {
+    /// Name in the table and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Caches::Warm => "warm",
+            Caches::Cold => "cold",
+        }
+    }
+}
+
+/// Empties the caches of every thread of a run: one buffer per thread of
+/// twice the last-level cache ([`last_level_cache_bytes`]), each read and
+/// written in full by its thread.
+struct Evictor {
+    buffers: Vec<std::sync::Mutex<Vec<u64>>>,
+    round: u64,
+}
+
+impl Evictor {
+    fn new(threads: usize) -> Self {
+        Self::with_words(threads, 2 * last_level_cache_bytes() / 8)
+    }
+
+    fn with_words(threads: usize, words: usize) -> Self {
+        Self {
+            buffers: (0..threads.max(1))
+                .map(|_| std::sync::Mutex::new(vec![0u64; words]))
+                .collect(),
+            round: 0,
+        }
+    }
+
+    /// Every thread of `pool` (the calling thread alone without one) reads
+    /// and writes its buffer. A read-modify-write, not a fill: a large
+    /// `memset` may bypass the caches.
+    fn run(&mut self, pool: Option<&crate::parallel::Team>) {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        self.round += 1;
+        let round = self.round;
+        let buffers = &self.buffers;
+        let touch = |k: usize| {
+            let mut buffer = buffers[k].lock().unwrap_or_else(|e| e.into_inner());
+            for (i, x) in buffer.iter_mut().enumerate() {
+                *x = x.wrapping_add(round ^ i as u64);
+            }
+            std::hint::black_box(&buffer[..]);
+        };
+        let Some(team) = pool.filter(|t| t.threads() > 1) else {
+            return touch(0);
+        };
+        // The pass stays open to workers while the caller is inside it
+        // (see `Team::run`): the caller waits there until every worker has
+        // joined and done its part (for at most a few seconds: a team busy
+        // elsewhere runs the pass on the caller alone).
+        let threads = team.threads().min(buffers.len());
+        let done: Vec<AtomicBool> = (0..threads).map(|_| AtomicBool::new(false)).collect();
+        team.run(threads - 1, &|k| {
+            if k >= threads {
+                return;
+            }
+            touch(k);
+            done[k].store(true, Ordering::Release);
+            if k == 0 {
+                let start = Instant::now();
+                while !done.iter().all(|d| d.load(Ordering::Acquire))
+                    && start.elapsed().as_secs() < 5
+                {
+                    std::thread::yield_now();
+                }
+            }
+        });
+    }
+}
+
+/// Size in bytes of the largest cache `/sys` reports for CPU 0 (Linux), or
+/// 32 MiB where it reports none.
+fn last_level_cache_bytes() -> usize {
+    let dir = std::path::Path::new("/sys/devices/system/cpu/cpu0/cache");
+    std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|entry| std::fs::read_to_string(entry.path().join("size")).ok())
+        .filter_map(|text| cache_size(&text))
+        .max()
+        .unwrap_or(32 << 20)
+}
+
+/// A cache size as `/sys` writes it (`48K`, `32768K`, `1M`), in bytes.
+fn cache_size(text: &str) -> Option<usize> {
+    let text = text.trim();
+    let (digits, unit) = text.split_at(text.find(|c: char| !c.is_ascii_digit())?);
+    let scale = match unit {
+        "K" => 1 << 10,
+        "M" => 1 << 20,
+        "G" => 1 << 30,
+        _ => return None,
+    };
+    digits.parse::<usize>().ok()?.checked_mul(scale)
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -489,7 +628,46 @@ impl BenchRow {
             self.mean_dt,
             self.relisted,
             self.cell_order,
-            self.reorders
+            self.reorders,
+            self.caches
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Evictor, cache_size};
+    use crate::parallel::Team;
+
+    #[test]
+    fn cache_sizes_read_as_sys_writes_them() {
+        assert_eq!(cache_size("48K\n"), Some(48 << 10));
+        assert_eq!(cache_size("32768K"), Some(32 << 20));
+        assert_eq!(cache_size("1M"), Some(1 << 20));
+        assert_eq!(cache_size("2G"), Some(2 << 30));
+        for bad in ["", "K", "32", "32KB", "-1K", "99999999999999999999K"] {
+            assert_eq!(cache_size(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn the_evictor_has_every_thread_write_its_whole_buffer() {
+        let words = 1 << 12;
+        for threads in [1, 2, 3] {
+            let team = Team::new(threads);
+            let mut e = Evictor::with_words(threads, words);
+            for round in 1..=20u64 {
+                e.run((threads > 1).then_some(&team));
+                // Round r adds r ^ i to word i: after rounds 1..=r each word
+                // holds the sum, whichever thread wrote it.
+                for (k, b) in e.buffers.iter().enumerate() {
+                    let b = b.lock().unwrap();
+                    for i in [0, 1, words / 2, words - 1] {
+                        let want = (1..=round).fold(0u64, |s, r| s.wrapping_add(r ^ i as u64));
+                        assert_eq!(b[i], want, "{threads} threads, buffer {k}, round {round}");
+                    }
+                }
+            }
+        }
     }
 }

@@ -117,6 +117,13 @@ enum Command {
         /// spawned in, as before).
         #[arg(long, value_delimiter = ',', default_value = "spatial")]
         cell_order: Vec<CellOrderArg>,
+        /// What the caches hold when each timed step starts, comma-separated:
+        /// `warm` (what the last step left, as in a run) and `cold` (every
+        /// thread has just read and written twice the last-level cache,
+        /// not timed): cold, the cost per cell-step against N is the work's,
+        /// without the small colonies' advantage of fitting in cache.
+        #[arg(long, value_delimiter = ',', default_value = "warm")]
+        caches: Vec<CachesArg>,
     },
     /// Run a sweep: every member of a sweep file (a base scenario, the
     /// settings to vary and the seeds), here or as a Slurm job array.
@@ -526,13 +533,14 @@ fn main() -> ExitCode {
             from,
             tile,
             cell_order,
+            caches,
         }) => bench(
             cells,
             threads,
             (*min_steps, *min_seconds),
             steppers,
             (from.as_deref(), *tile),
-            cell_order,
+            (cell_order, caches),
             cli.quiet,
         ),
         Some(Command::Sweep(args)) => sweep(args, cli.quiet),
@@ -692,6 +700,15 @@ fn main() -> ExitCode {
     }
 }
 
+/// `colony bench --caches`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum CachesArg {
+    /// What the last step left there, as in a run.
+    Warm,
+    /// Emptied before each timed step.
+    Cold,
+}
+
 /// `colony bench --cell-order`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum CellOrderArg {
@@ -707,7 +724,7 @@ fn bench(
     (min_steps, min_seconds): (u64, f64),
     steppers: &[String],
     (from, tile): (Option<&std::path::Path>, bool),
-    orders: &[CellOrderArg],
+    (orders, caches): (&[CellOrderArg], &[CachesArg]),
     quiet: bool,
 ) -> Result<ExitCode, RunError> {
     let say = |m: &str| {
@@ -771,16 +788,22 @@ fn bench(
     for cells in &colonies {
         for &t in threads {
             for &order in orders {
-                for spec in &specs {
-                    let spatial = order == CellOrderArg::Spatial;
-                    let row = colony::bench::time_steps(
-                        cells,
-                        spec,
-                        t,
-                        spatial,
-                        (min_steps, min_seconds),
-                    )?;
-                    println!("{}", row.csv());
+                for &cache in caches {
+                    for spec in &specs {
+                        let spatial = order == CellOrderArg::Spatial;
+                        let cache = match cache {
+                            CachesArg::Warm => colony::bench::Caches::Warm,
+                            CachesArg::Cold => colony::bench::Caches::Cold,
+                        };
+                        let row = colony::bench::time_steps(
+                            cells,
+                            spec,
+                            t,
+                            (spatial, cache),
+                            (min_steps, min_seconds),
+                        )?;
+                        println!("{}", row.csv());
+                    }
                 }
             }
         }

@@ -1935,6 +1935,46 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
     );
     let o = colony(["bench", "--cells", "60", "--cell-order", "sideways"]);
     assert_input_error(&o, &["--cell-order", "sideways"]);
+    // Warm and cold caches, one row each, labelled, both timed.
+    let caches = colony([
+        "-q",
+        "bench",
+        "--cells",
+        "60",
+        "--threads",
+        "1,2",
+        "--min-steps",
+        "2",
+        "--min-seconds",
+        "0",
+        "--caches",
+        "warm,cold",
+    ]);
+    assert_success(&caches, "colony bench --caches warm,cold");
+    let text = String::from_utf8(caches.stdout).unwrap();
+    let rows: Vec<(String, usize, f64, f64)> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let r: Vec<&str> = l.split(',').collect();
+            assert_eq!(r.len(), header.len(), "{l}");
+            (
+                r[col("caches")].to_string(),
+                r[col("threads")].parse().unwrap(),
+                r[col("cell_steps_per_s")].parse().unwrap(),
+                r[col("kernel_s")].parse().unwrap(),
+            )
+        })
+        .collect();
+    let labels: Vec<(&str, usize)> = rows.iter().map(|r| (r.0.as_str(), r.1)).collect();
+    assert_eq!(
+        labels,
+        [("warm", 1), ("cold", 1), ("warm", 2), ("cold", 2)],
+        "{text}"
+    );
+    assert!(rows.iter().all(|r| r.2 > 0.0 && r.3 > 0.0), "{text}");
+    let o = colony(["bench", "--cells", "60", "--caches", "hot"]);
+    assert_input_error(&o, &["--caches", "hot"]);
     for bad in [
         "euler",
         "euler:0.005:1e-2",
