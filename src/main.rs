@@ -87,7 +87,8 @@ enum Command {
         /// Least number of timed steps per measurement.
         #[arg(long, default_value_t = 20)]
         min_steps: u64,
-        /// Least wall seconds per measurement.
+        /// Least wall seconds per measurement (with --caches cold the
+        /// untimed emptying of the caches counts toward it).
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
         /// Steppers to time, comma-separated `name:dt` (names: euler, heun,
