@@ -1861,16 +1861,14 @@ fn stability_finds_where_euler_breaks_down_and_rkc_does_not() {
 
 #[test]
 fn bench_smoke_times_every_stepper_and_thread_count() {
-    let o = colony([
-        "bench",
-        "--cells",
-        "60",
+    // A two-step bench of 60 cells, with `extra`.
+    let short = |extra: &[&str]| {
+        let base = ["bench", "--cells", "60", "--min-steps", "2"];
+        colony(base.iter().chain(&["--min-seconds", "0"]).chain(extra))
+    };
+    let o = short(&[
         "--threads",
         "1,2",
-        "--min-steps",
-        "2",
-        "--min-seconds",
-        "0",
         "--steppers",
         "euler:0.005,rkc:0.2,adaptive-rkc:0.005:1e-2",
     ]);
@@ -1936,20 +1934,7 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
     let o = colony(["bench", "--cells", "60", "--cell-order", "sideways"]);
     assert_input_error(&o, &["--cell-order", "sideways"]);
     // Warm and cold caches, one row each, labelled, both timed.
-    let caches = colony([
-        "-q",
-        "bench",
-        "--cells",
-        "60",
-        "--threads",
-        "1,2",
-        "--min-steps",
-        "2",
-        "--min-seconds",
-        "0",
-        "--caches",
-        "warm,cold",
-    ]);
+    let caches = short(&["--threads", "1,2", "--caches", "warm,cold"]);
     assert_success(&caches, "colony bench --caches warm,cold");
     let text = String::from_utf8(caches.stdout).unwrap();
     let rows: Vec<(String, usize, f64, f64)> = text
