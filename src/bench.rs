@@ -194,7 +194,8 @@ pub struct BenchRow {
     pub threads: usize,
     /// Timed steps.
     pub steps: u64,
-    /// Wall seconds of the timed steps.
+    /// Wall seconds of the timed steps (their sum: with `cold` caches the
+    /// emptying between them is not counted).
     pub wall_s: f64,
     /// Cell-steps per second of the full step.
     pub cell_steps_per_s: f64,
