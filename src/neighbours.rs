@@ -281,7 +281,7 @@ pub fn fill_rods(
     ahead: bool,
 ) {
     const BATCH: usize = 256;
-    /// Cells ahead whose angle is fetched.
+    /// Cells ahead whose angle, position and length are fetched.
     const AHEAD: usize = 16;
     let (mut theta, mut sin, mut cos) = ([0.0; BATCH], [0.0; BATCH], [0.0; BATCH]);
     let (mut pos, mut len) = ([DVec2::ZERO; BATCH], [0.0; BATCH]);
