@@ -139,6 +139,12 @@ pub struct StageTimes {
     pub evaluations: u64,
     /// Rejected trial steps since the last frame (adaptive steppers).
     pub rejected: u64,
+    /// Steps since the last frame shortened to land on a frame or a
+    /// division ([`crate::integrate::StepLimit::Landed`]).
+    pub landed: u64,
+    /// Steps since the last frame sized by the step guard
+    /// ([`crate::integrate::StepLimit::Guard`]).
+    pub guard_limited: u64,
 }
 
 /// When to stop.
@@ -755,6 +761,11 @@ pub fn integrate_cells(
     times.cell_steps += state.len() as u64;
     times.evaluations += report.evaluations as u64;
     times.rejected += report.rejected as u64;
+    match report.limit {
+        crate::integrate::StepLimit::Landed => times.landed += 1,
+        crate::integrate::StepLimit::Guard => times.guard_limited += 1,
+        crate::integrate::StepLimit::Method => {}
+    }
     times.integrate += start.elapsed();
 }
 

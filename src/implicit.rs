@@ -40,7 +40,7 @@
 //! divides at the step's end as of its exact division time
 //! ([`crate::growth::as_of_division`]).
 
-use crate::integrate::{Dynamics, StepError, StepReport, Stepper, motion, outline_move};
+use crate::integrate::{Dynamics, StepError, StepLimit, StepReport, Stepper, motion, outline_move};
 use crate::mechanics::{ContactLaw, contact};
 use crate::neighbours::{CellState, Rod};
 use glam::DVec2;
@@ -153,6 +153,8 @@ pub struct BackwardEuler {
     known: Vec<bool>,
     /// The last accepted step: its size, cells and velocities `Δq / h`.
     previous: Option<Previous>,
+    /// What set `dt`, the next trial's size.
+    dt_limit: StepLimit,
     /// Per cell, the factor on its Newton corrections, and its last correction.
     damp: Vec<f64>,
     last_x: Vec<Dof>,
@@ -438,6 +440,7 @@ impl BackwardEuler {
             v0: Vec::new(),
             known: Vec::new(),
             previous: None,
+            dt_limit: StepLimit::Method,
             damp: Vec::new(),
             last_x: Vec::new(),
             links: Vec::new(),
@@ -689,6 +692,11 @@ impl Stepper for BackwardEuler {
                 true
             };
             if converged && accept {
+                let limit = if h < self.dt {
+                    StepLimit::Landed
+                } else {
+                    self.dt_limit
+                };
                 let (newton, cg) = solved.unwrap_or_default();
                 let previous = self.previous.get_or_insert_with(Previous::default);
                 previous.h = h;
@@ -717,6 +725,7 @@ impl Stepper for BackwardEuler {
                     // A step shortened to land on a frame does not shrink the next one.
                     if h == self.dt || factor < 1.0 {
                         self.dt = (h * factor).max(self.dt_min);
+                        self.dt_limit = StepLimit::Method;
                     }
                 }
                 return Ok(StepReport {
@@ -726,6 +735,7 @@ impl Stepper for BackwardEuler {
                     max_move,
                     forces_at_end: false,
                     checked_finite: false,
+                    limit,
                 });
             }
             // A fixed step is accepted whenever Newton converged (a move past
@@ -741,8 +751,13 @@ impl Stepper for BackwardEuler {
             if converged && err > 1.0 {
                 shrink = shrink.min((0.9 / err.sqrt()).max(0.2));
             }
+            self.dt_limit = StepLimit::Method;
             if converged && max_move > self.max_move {
-                shrink = shrink.min((0.9 * self.max_move / max_move).max(0.1));
+                let guarded = (0.9 * self.max_move / max_move).max(0.1);
+                if guarded < shrink || err <= 1.0 {
+                    shrink = shrink.min(guarded);
+                    self.dt_limit = StepLimit::Guard;
+                }
             }
             self.dt = h * shrink;
         }

@@ -237,6 +237,25 @@ pub struct StepReport {
     /// the engine checks the result itself otherwise, before writing it
     /// back.
     pub checked_finite: bool,
+    /// What set the length of the step ([`StepLimit`]).
+    pub limit: StepLimit,
+}
+
+/// What set the length of an accepted step: counted per frame in
+/// `timing.csv` (`landed_steps`, `guard_steps`), so a run shows which
+/// constraint its adaptive steps are held to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum StepLimit {
+    /// The method: a fixed step, or an adaptive step's error control (the
+    /// size its last error estimate proposed, a rejection's cut, or the
+    /// first step's `dt`).
+    #[default]
+    Method,
+    /// Shortened to end on an output frame or just past a division.
+    Landed,
+    /// Sized to keep the largest move of a rod's outline below the step
+    /// guard's limit (an adaptive step whose error control allowed more).
+    Guard,
 }
 
 /// A time-stepping method. Implementations advance `state` in place.
@@ -399,6 +418,7 @@ impl Stepper for ForwardEuler {
             max_move,
             forces_at_end: false,
             checked_finite: max_move.is_finite(),
+            limit: StepLimit::Method,
         })
     }
 }
@@ -476,6 +496,7 @@ impl Stepper for Heun {
             max_move,
             forces_at_end: false,
             checked_finite: false,
+            limit: StepLimit::Method,
         })
     }
 }
@@ -502,6 +523,8 @@ pub struct AdaptiveHeun {
     pub max_move: f64,
     heun: Heun,
     start: CellState,
+    /// What set `dt`, the next trial's size.
+    dt_limit: StepLimit,
 }
 
 impl AdaptiveHeun {
@@ -515,6 +538,7 @@ impl AdaptiveHeun {
             max_move,
             heun: Heun::default(),
             start: CellState::default(),
+            dt_limit: StepLimit::Method,
         }
     }
 }
@@ -561,10 +585,16 @@ impl Stepper for AdaptiveHeun {
             };
             let finite = report.max_move.is_finite() && error.is_finite();
             if finite && error <= self.tolerance && report.max_move <= self.max_move {
+                let limit = if dt < self.dt {
+                    StepLimit::Landed
+                } else {
+                    self.dt_limit
+                };
                 // Don't let a step shortened to land on a frame or a
                 // division shrink the next one.
                 if dt == self.dt || factor < 1.0 {
                     self.dt = dt * factor;
+                    self.dt_limit = StepLimit::Method;
                 }
                 return Ok(StepReport {
                     dt,
@@ -573,11 +603,18 @@ impl Stepper for AdaptiveHeun {
                     max_move: report.max_move,
                     forces_at_end: false,
                     checked_finite: false,
+                    limit,
                 });
             }
             rejected += 1;
             state.clone_from(&self.start);
             self.dt = dt * if finite { factor.min(0.5) } else { 0.2 };
+            // Cut for the guard alone: the error would have allowed more.
+            self.dt_limit = if finite && error <= self.tolerance {
+                StepLimit::Guard
+            } else {
+                StepLimit::Method
+            };
         }
     }
 }
@@ -1024,6 +1061,7 @@ impl Stepper for Rkc {
             max_move,
             forces_at_end: false,
             checked_finite: false,
+            limit: StepLimit::Method,
         })
     }
 }
@@ -1294,6 +1332,8 @@ pub struct AdaptiveRkc {
     /// Accepted steps since `rho` was estimated (`None`: never).
     rho_age: Option<u32>,
     previous: Option<(f64, f64)>,
+    /// What set `dt`, the next trial's size.
+    dt_limit: StepLimit,
     f1: Vec<(DVec2, f64)>,
     est: Vec<(DVec2, f64)>,
     /// Each cell's error of the last trial step, in `d`.
@@ -1329,6 +1369,7 @@ impl AdaptiveRkc {
             power: PowerIteration::default(),
             rho_age: None,
             previous: None,
+            dt_limit: StepLimit::Method,
             f1: Vec::new(),
             est: Vec::new(),
             cell_error: Vec::new(),
@@ -1431,6 +1472,7 @@ impl Stepper for AdaptiveRkc {
                 rejected += 1;
                 self.stages.restore(state, dynamics.pool);
                 self.dt = h * 0.1;
+                self.dt_limit = StepLimit::Method;
                 continue;
             };
             // SSV98: est = 0.8 (y_n − y_{n+1}) + 0.4 h (F_n + F_{n+1}), at rod points.
@@ -1494,17 +1536,25 @@ impl Stepper for AdaptiveRkc {
                     .min(10.0);
                 }
                 let factor = factor.max(0.1);
+                let limit = if h < self.dt {
+                    StepLimit::Landed
+                } else {
+                    self.dt_limit
+                };
                 // A step shortened to land on a frame or a division does not
                 // shrink the next one.
                 if h == self.dt || factor < 1.0 {
                     self.dt = (h * factor).max(self.dt_min);
+                    self.dt_limit = StepLimit::Method;
                 }
                 // Moves grow with the step: the next one is sized to stay
                 // below the guard's limit rather than tried and rejected.
                 if max_move > 0.0 {
-                    self.dt = self
-                        .dt
-                        .min((h * MOVE_SAFETY * self.max_move / max_move).max(self.dt_min));
+                    let guarded = (h * MOVE_SAFETY * self.max_move / max_move).max(self.dt_min);
+                    if guarded < self.dt {
+                        self.dt = guarded;
+                        self.dt_limit = StepLimit::Guard;
+                    }
                 }
                 self.previous = Some((h, err));
                 self.last_stages = s;
@@ -1519,6 +1569,7 @@ impl Stepper for AdaptiveRkc {
                     // The evaluation at the result checked every value
                     // (a non-finite one rejected the trial).
                     checked_finite: true,
+                    limit,
                 });
             }
             rejected += 1;
@@ -1530,8 +1581,13 @@ impl Stepper for AdaptiveRkc {
             } else {
                 h * 0.5
             };
+            self.dt_limit = StepLimit::Method;
             if max_move > self.max_move && finite {
-                self.dt = self.dt.min(h * (0.5 * self.max_move / max_move).max(0.1));
+                let guarded = h * (0.5 * self.max_move / max_move).max(0.1);
+                if guarded < self.dt || err <= 1.0 {
+                    self.dt = self.dt.min(guarded);
+                    self.dt_limit = StepLimit::Guard;
+                }
             }
             // The spectral radius may have been too low: estimate it again,
             // once per step (the RKC code's `newspc`), from the rejected
@@ -1839,6 +1895,12 @@ mod tests {
 
     /// `relax` for an adaptive stepper: steps until `t_end`, landing on it.
     fn relax_adaptive(stepper: &mut dyn Stepper, t_end: f64) -> (CellState, StepTotals) {
+        relax_capped(stepper, t_end, f64::INFINITY)
+    }
+
+    /// [`relax_adaptive`] with every step's `max_dt` at most `cap`, as if
+    /// events came every `cap`.
+    fn relax_capped(stepper: &mut dyn Stepper, t_end: f64, cap: f64) -> (CellState, StepTotals) {
         let physics = Physics::default();
         let law = ContactLaw::new(physics.width, physics.stiffness);
         let mut state = relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0);
@@ -1850,7 +1912,9 @@ mod tests {
             grid.rebuild(&state, 1.0).unwrap();
             forces.compute(&grid, &law, None);
             let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
-            let r = stepper.step(&mut state, &mut dynamics, t_end - t).unwrap();
+            let r = stepper
+                .step(&mut state, &mut dynamics, (t_end - t).min(cap))
+                .unwrap();
             // The engine skips its own search for non-finite values after
             // a step that says it checked them.
             if r.checked_finite {
@@ -1861,6 +1925,11 @@ mod tests {
             totals.rejected += r.rejected as u64;
             totals.evaluations += r.evaluations as u64;
             totals.max_move = totals.max_move.max(r.max_move);
+            match r.limit {
+                StepLimit::Landed => totals.landed += 1,
+                StepLimit::Guard => totals.guard += 1,
+                StepLimit::Method => {}
+            }
         }
         assert!((t - t_end).abs() < 1e-12, "landed at {t}, not {t_end}");
         (state, totals)
@@ -1934,6 +2003,70 @@ mod tests {
         rejected: u64,
         evaluations: u64,
         max_move: f64,
+        /// Steps shortened to land on `max_dt` ([`StepLimit::Landed`]).
+        landed: u64,
+        /// Steps sized by the guard ([`StepLimit::Guard`]).
+        guard: u64,
+    }
+
+    /// Each adaptive method says what set its steps: its error control
+    /// when the guard is loose and no event is near, the guard when it is
+    /// tight, and the events when they come more often than the error
+    /// control would step. The fixed steps report the method.
+    #[test]
+    fn every_adaptive_method_says_what_set_its_steps() {
+        type Make = fn(f64, f64) -> Box<dyn Stepper>;
+        let makers: [(&str, Make); 4] = [
+            ("adaptive-heun", |tol, guard| {
+                Box::new(AdaptiveHeun::new(tol, 1e-4, 1e-12, guard))
+            }),
+            ("adaptive-rkc", |tol, guard| {
+                Box::new(AdaptiveRkc::new(tol, 1e-4, 1e-12, guard))
+            }),
+            ("adaptive-rkc1", |tol, guard| {
+                Box::new(AdaptiveRkc::new(tol, 1e-4, 1e-12, guard).with_order(RkcOrder::First))
+            }),
+            ("adaptive-backward-euler", |tol, guard| {
+                Box::new(crate::implicit::BackwardEuler::new(
+                    Some(tol),
+                    1e-4,
+                    1e-12,
+                    guard,
+                ))
+            }),
+        ];
+        for (name, make) in makers {
+            // The error control alone (a tolerance the first steps meet and
+            // grow from; the guard far away): only the last step may be
+            // shortened, to end at t_end.
+            let (_, free) = relax_adaptive(&mut *make(1e-6, 10.0), 0.02);
+            assert!(free.steps >= 5, "{name}: {free:?}");
+            assert_eq!(free.guard, 0, "{name}: {free:?}");
+            assert!(free.landed <= 1, "{name}: {free:?}");
+            // A tight guard and a loose tolerance: the guard sets the steps
+            // (backward Euler's every other step: it does not size a step
+            // to the guard ahead, so its error control grows the next one
+            // past it, which is rejected and cut to the guard again).
+            let (_, tight) = relax_adaptive(&mut *make(1.0, 1e-3), 0.5);
+            let share = if name == "adaptive-backward-euler" {
+                4
+            } else {
+                9
+            };
+            assert!(tight.max_move <= 1e-3, "{name}: {tight:?}");
+            assert!(
+                tight.guard * 10 >= tight.steps * share && tight.steps >= 20,
+                "{name}: {tight:?}"
+            );
+            // Events every 1e-4 while the error control would take longer
+            // steps: the steps land on them (a step that follows a
+            // rejection may be shorter than the event).
+            let (_, capped) = relax_capped(&mut *make(1e-3, 10.0), 0.02, 1e-4);
+            assert!(capped.steps >= 200, "{name}: {capped:?}");
+            assert!(capped.landed * 10 >= capped.steps * 9, "{name}: {capped:?}");
+        }
+        let (_, fixed) = relax_capped(&mut ForwardEuler { dt: 1e-3 }, 0.02, 1e-4);
+        assert_eq!((fixed.landed, fixed.guard), (0, 0), "{fixed:?}");
     }
 
     #[test]
@@ -2024,6 +2157,7 @@ mod tests {
                 max_move,
                 forces_at_end: false,
                 checked_finite: false,
+                limit: StepLimit::Method,
             })
         }
     }

@@ -237,6 +237,14 @@ fn smoke_run_writes_every_output_file() {
         obs.rows.len(),
         "one timing row per frame"
     );
+    // Euler's fixed step: none shortened for an event, none by the guard.
+    for r in 0..timing.rows.len() {
+        assert_eq!(
+            (timing.int(r, "landed_steps"), timing.int(r, "guard_steps")),
+            (0, 0),
+            "timing row {r}"
+        );
+    }
 
     // lineage.csv
     let lineage = Csv::read(&out.join("lineage.csv"));
@@ -914,6 +922,15 @@ fn adaptive_rkc_rejects_a_first_step_that_breaks_the_guard_and_completes() {
         .map(|r| timing.int(r, "rejected_steps"))
         .sum();
     assert!(rejected >= 1, "no step was rejected");
+    // The steps that ended on a frame or a division, and those the guard
+    // sized, are counted apart from the rest.
+    let sum = |name| -> u64 { (0..timing.rows.len()).map(|r| timing.int(r, name)).sum() };
+    let (steps, landed, guard) = (sum("steps"), sum("landed_steps"), sum("guard_steps"));
+    let divisions = n - timing.int(0, "n_cells");
+    assert!(
+        landed >= divisions.min(5) && landed + guard <= steps,
+        "{landed} landed and {guard} guarded of {steps} steps ({divisions} divisions)"
+    );
     // The file's run.ron names the method and its tolerance.
     let ron = read(&out.join("run.ron"));
     assert!(
