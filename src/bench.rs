@@ -188,8 +188,11 @@ pub struct BenchRow {
     pub stepper: String,
     /// Force evaluations per step.
     pub evaluations_per_step: f64,
-    /// Cells at the start of the timed steps.
+    /// Cells at the end of the timed steps (an adaptive stepper's colony
+    /// grows while it is timed; see `cells_start`).
     pub cells: usize,
+    /// Cells at the start of the timed steps.
+    pub cells_start: usize,
     /// Threads.
     pub threads: usize,
     /// Timed steps.
@@ -220,8 +223,9 @@ pub struct BenchRow {
     /// Wall seconds of one bare force-kernel evaluation on the same packed
     /// data and threads (the contact loop over the listed pairs only).
     pub kernel_s: f64,
-    /// Wall seconds per force evaluation of the full step, over `kernel_s`
-    /// (1 would mean everything but the contact loop is free).
+    /// The full steps' wall time over the bare kernel's for the same
+    /// cell-evaluations ([`full_over_kernel`]; 1 would mean everything but
+    /// the contact loop is free).
     pub full_over_kernel: f64,
     /// Mean simulated time per step (time units): with `cell_steps_per_s`,
     /// what compares steppers whose steps differ (cell-time per wall
@@ -350,9 +354,14 @@ pub fn time_steps(
     let start = Instant::now();
     let mut steps = 0;
     let mut cell_steps = 0u64;
+    // Each step's force evaluations times the cells they covered.
+    let mut cell_evaluations = 0.0;
     let mut wall = 0.0;
+    let cells_start = world.resource::<CellCount>().0;
     while steps < min_steps || start.elapsed().as_secs_f64() < min_seconds {
-        cell_steps += world.resource::<CellCount>().0 as u64;
+        let cells = world.resource::<CellCount>().0;
+        cell_steps += cells as u64;
+        let evaluations_before = world.resource::<StageTimes>().evaluations;
         if let Some(e) = &mut evictor {
             e.run(world.resource::<crate::engine::Workers>().pool.as_ref());
         }
@@ -360,6 +369,8 @@ pub fn time_steps(
         world.run_schedule(SimStep);
         wall += step.elapsed().as_secs_f64();
         steps += 1;
+        let evaluations = world.resource::<StageTimes>().evaluations - evaluations_before;
+        cell_evaluations += (evaluations as f64) * cells as f64;
     }
     let mean_dt = (world.resource::<SimClock>().t - t_start) / steps.max(1) as f64;
     if let Some(e) = world.resource::<crate::growth::SimFailure>().0.clone() {
@@ -368,8 +379,8 @@ pub fn time_steps(
     let t = world.resource::<StageTimes>().clone();
     let share = |d: std::time::Duration| d.as_secs_f64() / wall;
     let n_cells = world.resource::<CellCount>().0;
+    let kernel_cells = world.resource::<crate::neighbours::CellState>().len();
     let kernel_s = time_kernel(world, min_steps, min_seconds / 3.0, evictor.as_mut());
-    let evaluations = t.evaluations.max(1) as f64;
     // One frame's measurements on this colony, timed on its own (its files
     // go to a scratch folder).
     let scratch = std::env::temp_dir().join(format!("colony-bench-{}", std::process::id()));
@@ -423,6 +434,7 @@ pub fn time_steps(
         },
         evaluations_per_step: t.evaluations as f64 / t.steps.max(1) as f64,
         cells: n_cells,
+        cells_start,
         threads,
         steps,
         wall_s: wall,
@@ -442,12 +454,28 @@ pub fn time_steps(
         rebuilds,
         relisted,
         kernel_s,
-        full_over_kernel: wall / evaluations / kernel_s,
+        full_over_kernel: full_over_kernel(wall, kernel_s, kernel_cells, cell_evaluations),
         mean_dt,
         cell_order: if spatial { "spatial" } else { "spawn" },
         reorders: world.resource::<crate::order::CellOrder>().reorders - reorders_before,
         caches: caches.name(),
     })
+}
+
+/// The full steps' `wall` seconds over the bare kernel's time for the
+/// steps' `cell_evaluations` (each force evaluation times the cells it
+/// covered): the kernel's time per cell, `kernel_s` for one evaluation on
+/// `kernel_cells` cells, times them. A colony that grows while it is timed
+/// (an adaptive stepper's) evaluated fewer cells than the kernel's, which
+/// is timed at the end; a fixed count gives `wall / evaluations /
+/// kernel_s`.
+pub fn full_over_kernel(
+    wall: f64,
+    kernel_s: f64,
+    kernel_cells: usize,
+    cell_evaluations: f64,
+) -> f64 {
+    wall / (kernel_s / kernel_cells.max(1) as f64 * cell_evaluations.max(1.0))
 }
 
 /// Wall seconds of one bare force-kernel evaluation: the run's neighbour
@@ -597,14 +625,14 @@ fn cache_size(text: &str) -> Option<usize> {
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches,cells_start";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{},{}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -630,14 +658,34 @@ impl BenchRow {
             self.relisted,
             self.cell_order,
             self.reorders,
-            self.caches
+            self.caches,
+            self.cells_start
         )
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{Evictor, cache_size};
+    use super::{Evictor, cache_size, full_over_kernel};
+
+    /// The kernel's time scales with the cells each evaluation covered:
+    /// with a fixed colony the ratio is the full step's time per
+    /// evaluation over the kernel's; for a colony timed on half the cells
+    /// of the one the kernel was timed on (an adaptive stepper's, grown
+    /// while timed) it reads the same, where the time per evaluation over
+    /// the kernel's at the end's size would read half.
+    #[test]
+    fn full_over_kernel_weighs_the_kernel_by_the_cells_evaluated() {
+        // 10 evaluations of 1,000 cells in 0.013 s, the kernel 1 ms on them.
+        let fixed = full_over_kernel(0.013, 1e-3, 1000, 10.0 * 1000.0);
+        assert!((fixed - 1.3).abs() < 1e-12, "{fixed}");
+        // The same wall time, the kernel timed at the end on 2,000 cells
+        // (2 ms), the evaluations over 1,000 cells.
+        let grown = full_over_kernel(0.013, 2e-3, 2000, 10.0 * 1000.0);
+        assert!((grown - 1.3).abs() < 1e-12, "{grown}");
+        // Per evaluation at the end's size it would have read 0.65.
+        assert!((0.013_f64 / 10.0 / 2e-3 - 0.65).abs() < 1e-12);
+    }
     use crate::parallel::Team;
 
     #[test]

@@ -2019,6 +2019,12 @@ fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
     let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
     let row: Vec<&str> = lines.next().unwrap().split(',').collect();
     assert!(row[col("cells")].parse::<usize>().unwrap() >= 20);
+    // The colony at the start of the timed steps, no larger than at their end.
+    let start: usize = row[col("cells_start")].parse().unwrap();
+    assert!(
+        (20..=row[col("cells")].parse::<usize>().unwrap()).contains(&start),
+        "{text}"
+    );
     let kernel: f64 = row[col("kernel_s")].parse().unwrap();
     let ratio: f64 = row[col("full_over_kernel")].parse().unwrap();
     // Both are timed and reported. (That a full step costs more than the
