@@ -147,6 +147,19 @@ pub struct StageTimes {
     pub guard_limited: u64,
 }
 
+/// Steps since the run started by what set their length
+/// ([`crate::integrate::StepLimit`]), for the run's closing summary
+/// (`timing.csv` has them per frame).
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StepCounts {
+    /// Steps taken.
+    pub steps: u64,
+    /// Steps shortened to land on a frame or a division.
+    pub landed: u64,
+    /// Steps sized by the step guard.
+    pub guard_limited: u64,
+}
+
 /// When to stop.
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
 pub struct StopRule {
@@ -670,10 +683,11 @@ pub fn integrate_cells(
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
     guard: Option<Res<StepGuard>>,
-    (populations, frames, mut carry): (
+    (populations, frames, mut carry, mut counts): (
         Res<crate::params::Populations>,
         Res<FrameClock>,
         ResMut<CarriedForces>,
+        ResMut<StepCounts>,
     ),
 ) {
     let guard = guard.map_or_else(StepGuard::default, |g| *g);
@@ -761,9 +775,16 @@ pub fn integrate_cells(
     times.cell_steps += state.len() as u64;
     times.evaluations += report.evaluations as u64;
     times.rejected += report.rejected as u64;
+    counts.steps += 1;
     match report.limit {
-        crate::integrate::StepLimit::Landed => times.landed += 1,
-        crate::integrate::StepLimit::Guard => times.guard_limited += 1,
+        crate::integrate::StepLimit::Landed => {
+            times.landed += 1;
+            counts.landed += 1;
+        }
+        crate::integrate::StepLimit::Guard => {
+            times.guard_limited += 1;
+            counts.guard_limited += 1;
+        }
         crate::integrate::StepLimit::Method => {}
     }
     times.integrate += start.elapsed();
@@ -893,6 +914,7 @@ impl Plugin for SimulationPlugin {
             .init_resource::<SimClock>()
             .init_resource::<SimFailure>()
             .init_resource::<StageTimes>()
+            .init_resource::<StepCounts>()
             .init_resource::<RunStatus>()
             .init_resource::<InterruptFlag>()
             .init_resource::<FrameInfo>()

@@ -1031,7 +1031,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     if !cli.quiet {
         let secs = summary.wall.as_secs_f64();
         eprintln!(
-            "colony: {} at t/T = {:.4} with {} cells after {} steps in {} s ({:.3e} cell-steps/s, {} thread{}); output in {}",
+            "colony: {} at t/T = {:.4} with {} cells after {} steps{} in {} s ({:.3e} cell-steps/s, {} thread{}); output in {}",
             if summary.interrupted {
                 "interrupted"
             } else {
@@ -1040,6 +1040,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
             summary.t_over_t,
             summary.cells,
             summary.steps,
+            step_limits(&summary.step_counts),
             seconds(secs),
             summary.cell_steps as f64 / secs.max(1e-9),
             threads,
@@ -1052,6 +1053,22 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// What set the run's steps, for its closing line: empty when nothing but
+/// the method did (a fixed step), else the shares that ended on a frame or
+/// a division and that the step guard held (`timing.csv` has them per
+/// frame), so a user sees what a tighter or looser tolerance would change.
+fn step_limits(counts: &colony::engine::StepCounts) -> String {
+    if counts.landed + counts.guard_limited == 0 {
+        return String::new();
+    }
+    let share = |k: u64| 100.0 * k as f64 / counts.steps.max(1) as f64;
+    format!(
+        " ({:.0} % ended on a division or frame, {:.0} % held to the step guard)",
+        share(counts.landed),
+        share(counts.guard_limited)
+    )
 }
 
 /// Ctrl-C for a run: the first sets `flag` (the run writes its last frame

@@ -175,6 +175,9 @@ pub struct RunSummary {
     pub cells: usize,
     /// Cell-steps taken.
     pub cell_steps: u64,
+    /// Steps by what set their length (landed on an event, held to the
+    /// guard; the rest the method's).
+    pub step_counts: crate::engine::StepCounts,
     /// Wall time of the stepping loop.
     pub wall: Duration,
     /// Whether the user interrupted the run.
@@ -436,6 +439,7 @@ pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, Run
                 t_over_t: clock.t / t_unit,
                 cells: world.resource::<crate::engine::CellCount>().0,
                 cell_steps,
+                step_counts: *world.resource::<crate::engine::StepCounts>(),
                 wall: start.elapsed(),
                 interrupted: status == RunStatus::Interrupted,
             });

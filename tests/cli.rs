@@ -1070,12 +1070,35 @@ fn progress_to_a_pipe_is_plain_lines_without_escape_codes() {
         err.contains("T per wall minute") && err.contains("left"),
         "{err}"
     );
+    let last = err.lines().last().unwrap();
+    assert!(last.starts_with("colony: done at t/T = "), "{err}");
+    // Euler's fixed step: the closing line names no step limits.
+    assert!(!last.contains("held to the step guard"), "{last}");
+    // An adaptive step lands on the divisions: the line gives the shares.
+    let o = command([
+        "--scenario",
+        "scenarios/smoke.ron",
+        "--out",
+        dir.path().join("adaptive").to_str().unwrap(),
+        "--stepper",
+        "adaptive-rkc1",
+        "--tolerance",
+        "1e-2",
+    ])
+    .output()
+    .unwrap();
+    assert_success(&o, "adaptive smoke");
+    let err = stderr(&o);
+    let last = err.lines().last().unwrap();
+    let landed: f64 = last
+        .split(" % ended on a division or frame")
+        .next()
+        .and_then(|head| head.rsplit('(').next())
+        .and_then(|x| x.parse().ok())
+        .unwrap_or_else(|| panic!("no share of landed steps: {last}"));
     assert!(
-        err.lines()
-            .last()
-            .unwrap()
-            .starts_with("colony: done at t/T = "),
-        "{err}"
+        landed > 0.0 && landed <= 100.0 && last.contains(" % held to the step guard)"),
+        "{last}"
     );
     // --quiet prints nothing at all.
     let o = run_smoke(&dir.path().join("quiet"), &[]);
