@@ -149,11 +149,9 @@ pub struct StageTimes {
 
 /// Steps since the run started by what set their length
 /// ([`crate::integrate::StepLimit`]), for the run's closing summary
-/// (`timing.csv` has them per frame).
+/// (`timing.csv` has them per frame; [`SimClock::step`] counts them all).
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct StepCounts {
-    /// Steps taken.
-    pub steps: u64,
     /// Steps shortened to land on a frame or a division.
     pub landed: u64,
     /// Steps sized by the step guard.
@@ -775,7 +773,6 @@ pub fn integrate_cells(
     times.cell_steps += state.len() as u64;
     times.evaluations += report.evaluations as u64;
     times.rejected += report.rejected as u64;
-    counts.steps += 1;
     match report.limit {
         crate::integrate::StepLimit::Landed => {
             times.landed += 1;

@@ -1040,7 +1040,7 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
             summary.t_over_t,
             summary.cells,
             summary.steps,
-            step_limits(&summary.step_counts),
+            step_limits(&summary.step_counts, summary.steps),
             seconds(secs),
             summary.cell_steps as f64 / secs.max(1e-9),
             threads,
@@ -1059,11 +1059,12 @@ fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
 /// the method did (a fixed step), else the shares that ended on a frame or
 /// a division and that the step guard held (`timing.csv` has them per
 /// frame), so a user sees what a tighter or looser tolerance would change.
-fn step_limits(counts: &colony::engine::StepCounts) -> String {
+/// `steps` is every step of the run.
+fn step_limits(counts: &colony::engine::StepCounts, steps: u64) -> String {
     if counts.landed + counts.guard_limited == 0 {
         return String::new();
     }
-    let share = |k: u64| 100.0 * k as f64 / counts.steps.max(1) as f64;
+    let share = |k: u64| 100.0 * k as f64 / steps.max(1) as f64;
     format!(
         " ({:.0} % ended on a division or frame, {:.0} % held to the step guard)",
         share(counts.landed),
