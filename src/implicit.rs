@@ -692,11 +692,7 @@ impl Stepper for BackwardEuler {
                 true
             };
             if converged && accept {
-                let limit = if h < self.dt {
-                    StepLimit::Landed
-                } else {
-                    self.dt_limit
-                };
+                let limit = StepLimit::of_step(h, self.dt, self.dt_limit);
                 let (newton, cg) = solved.unwrap_or_default();
                 let previous = self.previous.get_or_insert_with(Previous::default);
                 previous.h = h;

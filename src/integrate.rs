@@ -258,6 +258,19 @@ pub enum StepLimit {
     Guard,
 }
 
+impl StepLimit {
+    /// What set an accepted adaptive step of length `h`, tried where the
+    /// method proposed `proposal` (its `dt`, set by `set_by`): shorter, it
+    /// was cut to land on an event.
+    pub fn of_step(h: f64, proposal: f64, set_by: StepLimit) -> StepLimit {
+        if h < proposal {
+            StepLimit::Landed
+        } else {
+            set_by
+        }
+    }
+}
+
 /// A time-stepping method. Implementations advance `state` in place.
 pub trait Stepper: Send + Sync + 'static {
     /// Name as used in scenario files and on the command line.
@@ -585,11 +598,7 @@ impl Stepper for AdaptiveHeun {
             };
             let finite = report.max_move.is_finite() && error.is_finite();
             if finite && error <= self.tolerance && report.max_move <= self.max_move {
-                let limit = if dt < self.dt {
-                    StepLimit::Landed
-                } else {
-                    self.dt_limit
-                };
+                let limit = StepLimit::of_step(dt, self.dt, self.dt_limit);
                 // Don't let a step shortened to land on a frame or a
                 // division shrink the next one.
                 if dt == self.dt || factor < 1.0 {
@@ -1536,11 +1545,7 @@ impl Stepper for AdaptiveRkc {
                     .min(10.0);
                 }
                 let factor = factor.max(0.1);
-                let limit = if h < self.dt {
-                    StepLimit::Landed
-                } else {
-                    self.dt_limit
-                };
+                let limit = StepLimit::of_step(h, self.dt, self.dt_limit);
                 // A step shortened to land on a frame or a division does not
                 // shrink the next one.
                 if h == self.dt || factor < 1.0 {
