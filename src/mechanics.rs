@@ -446,7 +446,7 @@ fn chunk_contacts(
                         }
                         batch.push(rods, k as u32, partners[j]);
                         if batch.is_full() {
-                            sink.add(batch, rods, law);
+                            sink.add_full(batch, rods, law);
                         }
                     }
                 }
@@ -456,7 +456,7 @@ fn chunk_contacts(
                     for &m in partners.of(k, near) {
                         batch.push(rods, k as u32, m);
                         if batch.is_full() {
-                            sink.add(batch, rods, law);
+                            sink.add_full(batch, rods, law);
                         }
                     }
                 }
@@ -509,6 +509,13 @@ struct ChunkSink<'a> {
 }
 
 impl ChunkSink<'_> {
+    /// [`Self::add`] out of line, for a full batch in the pair loop: the
+    /// loop that fills the batch then keeps its few values in registers.
+    #[inline(never)]
+    fn add_full(&mut self, batch: &mut PairBatch, rods: &[Rod], law: &ContactLaw) {
+        self.add(batch, rods, law);
+    }
+
     /// Evaluate `batch` and add its contacts in the order its pairs were
     /// pushed; then empty it.
     #[inline(always)]
