@@ -30,7 +30,8 @@ pub struct Overrides {
     pub stepper: Option<String>,
     /// Replace the stepper's step size.
     pub dt: Option<f64>,
-    /// Replace an adaptive stepper's tolerance.
+    /// Replace an adaptive stepper's tolerance (without it, the file's when
+    /// the method is the file's, else the method's default).
     pub tolerance: Option<f64>,
     /// Replace adaptive-rkc's error norm.
     pub error_norm: Option<crate::integrate::ErrorNorm>,
@@ -50,7 +51,12 @@ impl Overrides {
         if self.stepper.is_some() || self.dt.is_some() || self.tolerance.is_some() {
             let name = self.stepper.as_deref().unwrap_or(s.stepper.name());
             let dt = self.dt.unwrap_or(s.stepper.dt());
-            let tolerance = self.tolerance.or(s.stepper.tolerance());
+            // The file's tolerance is its method's: another method takes its
+            // own default (a tolerance means another error in each).
+            let same_method = name == s.stepper.name();
+            let tolerance = self
+                .tolerance
+                .or(s.stepper.tolerance().filter(|_| same_method));
             let spec = StepperSpec::from_name(name, dt, tolerance).ok_or_else(|| {
                 let names: Vec<_> = StepperSpec::NAMES.iter().map(|n| n.0).collect();
                 InputError(format!(

@@ -213,6 +213,70 @@ fn every_shipped_scenario_builds_and_steps() {
     }
 }
 
+/// The paper's droplet steps with the method and tolerance README's
+/// "Choosing a stepper" checked against Euler's ensembles, and
+/// `--stepper euler` gives back the paper's own method at the authors' step
+/// (what the file's comment and README promise).
+#[test]
+fn the_droplet_steps_with_adaptive_rkc1_and_euler_is_one_flag_away() {
+    use colony::run::Overrides;
+    use colony::scenario::StepperSpec;
+    let s = load(&scenario_file("droplet.ron"));
+    assert!(
+        matches!(
+            s.settings.stepper,
+            StepperSpec::AdaptiveRkc1 { tolerance, dt, .. } if tolerance == 1e-2 && dt == 0.005
+        ),
+        "{:?}",
+        s.settings.stepper
+    );
+    let mut paper = load(&scenario_file("droplet.ron"));
+    Overrides {
+        stepper: Some("euler".into()),
+        ..Overrides::default()
+    }
+    .apply(&mut paper)
+    .unwrap();
+    assert_eq!(paper.settings.stepper, StepperSpec::Euler { dt: 0.005 });
+    // Another adaptive method takes its own default tolerance, not the
+    // file's 1e-2 (which is adaptive-rkc1's); a tolerance alone keeps the
+    // file's method.
+    let with = |stepper: Option<&str>, tolerance: Option<f64>| {
+        let mut s = load(&scenario_file("droplet.ron"));
+        Overrides {
+            stepper: stepper.map(Into::into),
+            tolerance,
+            ..Overrides::default()
+        }
+        .apply(&mut s)
+        .unwrap();
+        s.settings.stepper
+    };
+    assert_eq!(with(Some("adaptive-heun"), None).tolerance(), Some(1e-6));
+    assert_eq!(with(Some("adaptive-rkc"), None).tolerance(), Some(1e-5));
+    assert_eq!(with(Some("adaptive-rkc1"), None).tolerance(), Some(1e-2));
+    let looser = with(None, Some(3e-2));
+    assert_eq!(
+        (looser.name(), looser.tolerance()),
+        ("adaptive-rkc1", Some(3e-2))
+    );
+    // Every other scenario file of the paper's figures names no stepper:
+    // the paper's Euler.
+    for file in [
+        "tracer_ring.ron",
+        "annulus.ron",
+        "annulus_inverted.ron",
+        "equal_elongation.ron",
+    ] {
+        let s = load(&scenario_file(file));
+        assert_eq!(
+            s.settings.stepper,
+            StepperSpec::Euler { dt: 0.005 },
+            "{file}"
+        );
+    }
+}
+
 // ---------------------------------------------------------------- 2
 
 #[test]
