@@ -243,21 +243,33 @@ fn run_one(
     dir: &Path,
     opts: &AccuracyOptions,
 ) -> Result<RunResult, RunError> {
-    let mut scenario = Scenario::load(path, registry)?;
     let (stepper, error_norm) = rung.stepper();
-    Overrides {
-        seed,
-        until_cells: None,
-        until_time: Some(opts.until_time),
-        stepper: Some(stepper),
-        dt: rung.dt,
-        tolerance: rung.tolerance,
-        error_norm,
-    }
-    .apply(&mut scenario)?;
-    scenario.resolve()?;
+    let prepared = || -> Result<Scenario, RunError> {
+        let mut scenario = Scenario::load(path, registry)?;
+        Overrides {
+            seed,
+            until_cells: None,
+            until_time: Some(opts.until_time),
+            stepper: Some(stepper.clone()),
+            dt: rung.dt,
+            tolerance: rung.tolerance,
+            error_norm,
+        }
+        .apply(&mut scenario)?;
+        scenario.resolve()?;
+        Ok(scenario)
+    };
+    let mut scenario = prepared()?;
     let seed = scenario.settings.seed;
-    let reused = opts.resume && is_completed_run(dir, &scenario.resolved_ron(), opts.until_time);
+    // `run.ron` records what the plugins derive as the app is built (a
+    // tracer ring's centre from the droplet inside it), so the earlier run
+    // is compared with a scenario built the same way (placement and
+    // pre-growth only: a small cost against a run).
+    let reused = opts.resume && {
+        let mut built = prepared()?;
+        crate::run::build_app(&mut built, 1).is_ok()
+            && is_completed_run(dir, &built.resolved_ron(), opts.until_time)
+    };
     let failure = if reused {
         None
     } else {

@@ -1779,6 +1779,48 @@ fn accuracy_resume_reads_back_completed_runs_and_runs_the_rest() {
 }
 
 #[test]
+fn accuracy_resume_reads_back_runs_whose_plugins_derive_settings() {
+    // The tracer ring writes into run.ron the centre it takes from the
+    // droplet inside it, which the scenario file leaves out: a resumed
+    // comparison still recognises its completed runs.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ring");
+    let args = [
+        "accuracy",
+        "--scenario",
+        "scenarios/tracer_ring.ron",
+        "--out",
+        out.to_str().unwrap(),
+        "--until-time",
+        "0.05",
+        "--reference",
+        "euler",
+        "--reference-dt",
+        "0.05",
+        "--band-seeds",
+        "2",
+        "--methods",
+        "euler",
+        "--euler-dt",
+        "0.1",
+    ];
+    assert_success(&colony(args), "the first comparison");
+    let ron = read(&out.join("runs/reference_euler_dt0.05_seed1/run.ron"));
+    assert!(
+        ron.contains("tracer_ring(") && ron.contains("centre:("),
+        "{ron}"
+    );
+    let again = colony(args.iter().copied().chain(["--resume"]));
+    assert_success(&again, "the resumed comparison");
+    let err = stderr(&again);
+    let runs: Vec<&str> = err.lines().filter(|l| l.contains(" seed ")).collect();
+    assert_eq!(runs.len(), 4, "{err}");
+    for line in runs {
+        assert!(line.ends_with("(read back from the earlier run)"), "{line}");
+    }
+}
+
+#[test]
 fn accuracy_reuses_the_reference_runs_for_a_rung_that_is_the_reference() {
     // Euler at the reference's own step is the reference, bit for bit: its
     // runs are not repeated but taken from the reference and the band.
