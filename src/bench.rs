@@ -667,6 +667,7 @@ impl BenchRow {
 #[cfg(test)]
 mod tests {
     use super::{Evictor, cache_size, full_over_kernel};
+    use crate::parallel::Team;
 
     /// The kernel's time scales with the cells each evaluation covered:
     /// with a fixed colony the ratio is the full step's time per
@@ -686,7 +687,6 @@ mod tests {
         // Per evaluation at the end's size it would have read 0.65.
         assert!((0.013_f64 / 10.0 / 2e-3 - 0.65).abs() < 1e-12);
     }
-    use crate::parallel::Team;
 
     #[test]
     fn cache_sizes_read_as_sys_writes_them() {

@@ -139,23 +139,31 @@ pub struct StageTimes {
     pub evaluations: u64,
     /// Rejected trial steps since the last frame (adaptive steppers).
     pub rejected: u64,
-    /// Steps since the last frame shortened to land on a frame or a
-    /// division ([`crate::integrate::StepLimit::Landed`]).
-    pub landed: u64,
-    /// Steps since the last frame sized by the step guard
-    /// ([`crate::integrate::StepLimit::Guard`]).
-    pub guard_limited: u64,
+    /// Steps since the last frame by what set their length.
+    pub limits: StepCounts,
 }
 
-/// Steps since the run started by what set their length
-/// ([`crate::integrate::StepLimit`]), for the run's closing summary
-/// (`timing.csv` has them per frame; [`SimClock::step`] counts them all).
+/// Steps by what set their length ([`crate::integrate::StepLimit`]). As a
+/// resource, the run's since it started, for its closing summary
+/// ([`SimClock::step`] counts them all); [`StageTimes::limits`] holds a
+/// frame's, for `timing.csv`.
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct StepCounts {
     /// Steps shortened to land on a frame or a division.
     pub landed: u64,
     /// Steps sized by the step guard.
     pub guard_limited: u64,
+}
+
+impl StepCounts {
+    /// Count a step that `limit` set.
+    pub fn count(&mut self, limit: crate::integrate::StepLimit) {
+        match limit {
+            crate::integrate::StepLimit::Landed => self.landed += 1,
+            crate::integrate::StepLimit::Guard => self.guard_limited += 1,
+            crate::integrate::StepLimit::Method => {}
+        }
+    }
 }
 
 /// When to stop.
@@ -773,17 +781,8 @@ pub fn integrate_cells(
     times.cell_steps += state.len() as u64;
     times.evaluations += report.evaluations as u64;
     times.rejected += report.rejected as u64;
-    match report.limit {
-        crate::integrate::StepLimit::Landed => {
-            times.landed += 1;
-            counts.landed += 1;
-        }
-        crate::integrate::StepLimit::Guard => {
-            times.guard_limited += 1;
-            counts.guard_limited += 1;
-        }
-        crate::integrate::StepLimit::Method => {}
-    }
+    times.limits.count(report.limit);
+    counts.count(report.limit);
     times.integrate += start.elapsed();
 }
 

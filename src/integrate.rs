@@ -1930,11 +1930,7 @@ mod tests {
             totals.rejected += r.rejected as u64;
             totals.evaluations += r.evaluations as u64;
             totals.max_move = totals.max_move.max(r.max_move);
-            match r.limit {
-                StepLimit::Landed => totals.landed += 1,
-                StepLimit::Guard => totals.guard += 1,
-                StepLimit::Method => {}
-            }
+            totals.limits.count(r.limit);
         }
         assert!((t - t_end).abs() < 1e-12, "landed at {t}, not {t_end}");
         (state, totals)
@@ -2008,10 +2004,8 @@ mod tests {
         rejected: u64,
         evaluations: u64,
         max_move: f64,
-        /// Steps shortened to land on `max_dt` ([`StepLimit::Landed`]).
-        landed: u64,
-        /// Steps sized by the guard ([`StepLimit::Guard`]).
-        guard: u64,
+        /// Steps by what set them (landed on `max_dt`, or sized by the guard).
+        limits: crate::engine::StepCounts,
     }
 
     /// Each adaptive method says what set its steps: its error control
@@ -2046,8 +2040,8 @@ mod tests {
             // shortened, to end at t_end.
             let (_, free) = relax_adaptive(&mut *make(1e-6, 10.0), 0.02);
             assert!(free.steps >= 5, "{name}: {free:?}");
-            assert_eq!(free.guard, 0, "{name}: {free:?}");
-            assert!(free.landed <= 1, "{name}: {free:?}");
+            assert_eq!(free.limits.guard_limited, 0, "{name}: {free:?}");
+            assert!(free.limits.landed <= 1, "{name}: {free:?}");
             // A tight guard and a loose tolerance: the guard sets the steps
             // (backward Euler's every other step: it does not size a step
             // to the guard ahead, so its error control grows the next one
@@ -2060,7 +2054,7 @@ mod tests {
             };
             assert!(tight.max_move <= 1e-3, "{name}: {tight:?}");
             assert!(
-                tight.guard * 10 >= tight.steps * share && tight.steps >= 20,
+                tight.limits.guard_limited * 10 >= tight.steps * share && tight.steps >= 20,
                 "{name}: {tight:?}"
             );
             // Events every 1e-4 while the error control would take longer
@@ -2068,10 +2062,17 @@ mod tests {
             // rejection may be shorter than the event).
             let (_, capped) = relax_capped(&mut *make(1e-3, 10.0), 0.02, 1e-4);
             assert!(capped.steps >= 200, "{name}: {capped:?}");
-            assert!(capped.landed * 10 >= capped.steps * 9, "{name}: {capped:?}");
+            assert!(
+                capped.limits.landed * 10 >= capped.steps * 9,
+                "{name}: {capped:?}"
+            );
         }
         let (_, fixed) = relax_capped(&mut ForwardEuler { dt: 1e-3 }, 0.02, 1e-4);
-        assert_eq!((fixed.landed, fixed.guard), (0, 0), "{fixed:?}");
+        assert_eq!(
+            fixed.limits,
+            crate::engine::StepCounts::default(),
+            "{fixed:?}"
+        );
     }
 
     #[test]

@@ -382,8 +382,8 @@ pub fn write_timing_row(world: &mut World) {
         ("steps".into(), Value::Int(times.steps)),
         ("force_evaluations".into(), Value::Int(times.evaluations)),
         ("rejected_steps".into(), Value::Int(times.rejected)),
-        ("landed_steps".into(), Value::Int(times.landed)),
-        ("guard_steps".into(), Value::Int(times.guard_limited)),
+        ("landed_steps".into(), Value::Int(times.limits.landed)),
+        ("guard_steps".into(), Value::Int(times.limits.guard_limited)),
         ("steps_per_s".into(), Value::Float(per_s(times.steps))),
         (
             "cell_steps_per_s".into(),
