@@ -4,6 +4,13 @@
 //! [`GrowthRate`], [`Population`] and [`CellId`]. A passive rod (a tracer)
 //! is the same entity without [`GrowthRate`]: systems that grow or divide
 //! cells simply do not match it.
+//!
+//! A system may change a cell's [`Position`], [`Orientation`] or [`Length`]
+//! between steps through Bevy's change detection (a `Mut`, as any query
+//! for `&mut Position` gives): each step reads back only the cells whose
+//! values changed since the step before wrote them
+//! ([`crate::engine::WrittenBack`]). A write that bypasses change detection
+//! (`bypass_change_detection`) is not seen.
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;

@@ -16,15 +16,16 @@ use crate::integrate::{ActiveStepper, Dynamics};
 use crate::mechanics::pool_for;
 use crate::mechanics::{ContactForces, ContactLaw};
 use crate::neighbour_list::NeighbourList;
-use crate::neighbours::CellState;
+use crate::neighbours::{CellSlicesMut, CellState};
 use crate::parallel::{PASS_CHUNK, Team, map_items};
 use crate::params::Physics;
 use bevy_app::{App, Plugin};
-use bevy_ecs::change_detection::ContiguousMut;
+use bevy_ecs::change_detection::{ContiguousMut, Tick};
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::IntoScheduleConfigs;
 use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings, ScheduleLabel, SingleThreadedExecutor};
 use bevy_ecs::system::ScheduleSystem;
+use bevy_ecs::system::SystemChangeTick;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -237,29 +238,62 @@ pub struct FrameCells {
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct CellCount(pub usize);
 
-/// The components the neighbour stage packs, as a query.
+/// The components the neighbour stage packs, as a query (with the ticks
+/// of the last change of each position, angle and length).
 pub type PackQuery<'w, 's> = Query<
     'w,
     's,
     (
         Entity,
-        &'static Position,
-        &'static Orientation,
-        &'static Length,
+        Ref<'static, Position>,
+        Ref<'static, Orientation>,
+        Ref<'static, Length>,
         Option<&'static GrowthRate>,
         &'static Population,
     ),
 >;
 
 /// One table's cells as [`PackQuery`] reads them, a slice per component.
-type PackTable<'a> = (
-    &'a [Entity],
-    &'a [Position],
-    &'a [Orientation],
-    &'a [Length],
-    Option<&'a [GrowthRate]>,
-    &'a [Population],
-);
+pub(crate) struct PackTable<'a> {
+    /// The cells.
+    pub entity: &'a [Entity],
+    pos: &'a [Position],
+    theta: &'a [Orientation],
+    len: &'a [Length],
+    rate: Option<&'a [GrowthRate]>,
+    pop: &'a [Population],
+    /// When each cell's position, angle and length last changed.
+    changed: [&'a [Tick]; 3],
+}
+
+/// The tables of `cells`, in [`in_packed_order`].
+pub(crate) fn pack_tables<'a>(cells: &'a PackQuery) -> Vec<PackTable<'a>> {
+    let tables = (cells.contiguous_iter())
+        .expect("the packed components are stored in tables")
+        .map(|(entity, pos, theta, len, rate, pop)| PackTable {
+            entity,
+            changed: [
+                pos.changed_ticks_slice(),
+                theta.changed_ticks_slice(),
+                len.changed_ticks_slice(),
+            ],
+            pos: pos.into_inner(),
+            theta: theta.into_inner(),
+            len: len.into_inner(),
+            rate,
+            pop,
+        });
+    in_packed_order(tables, |t| t.rate.is_some())
+}
+
+/// The change tick at which [`integrate_cells`] last wrote the stepped
+/// positions, angles and lengths back to the cells (`None` before the
+/// first write, and from the moment a step changes the packed state until
+/// it writes it back). A cell whose three change ticks are still this one
+/// holds what the packed state holds for it, so the next packing copies
+/// only the others ([`pack_cells`]).
+#[derive(Resource, Clone, Copy, Debug, Default)]
+pub struct WrittenBack(pub Option<Tick>);
 
 /// `tables` (in ECS query order) in the packed order: those without a growth rate (passive
 /// cells) first, then the growing ones, each group in ECS query order.
@@ -289,19 +323,22 @@ pub const MAX_CHANGED: usize = 64;
 /// first ones (the same entities, in order; others may follow), returns
 /// the packed indices of those whose position, angle or length changed
 /// (bit for bit), in order, up to [`MAX_CHANGED`]; otherwise `None`.
+///
+/// With `written` ([`WrittenBack`]: `state` is what was last written back
+/// to the cells, at that tick), a cell still in its place whose position,
+/// angle and length have not changed since (their change ticks are
+/// `written`) is not read: `state` holds its values already. This is
+/// Bevy's change detection: a system that writes a cell's position,
+/// angle or length bypassing it (`bypass_change_detection`) is not seen.
 pub fn pack_cells(
     cells: &PackQuery,
     state: &mut CellState,
     pool: Option<&Team>,
     compare: bool,
+    written: Option<Tick>,
 ) -> Option<Vec<usize>> {
-    let tables: Vec<PackTable> = in_packed_order(
-        cells
-            .contiguous_iter()
-            .expect("the packed components are stored in tables"),
-        |t| t.4.is_some(),
-    );
-    let n = tables.iter().map(|t| t.0.len()).sum();
+    let tables = pack_tables(cells);
+    let n = tables.iter().map(|t| t.entity.len()).sum();
     let old = state.len();
     let compare = compare && old <= n;
     state.resize(n);
@@ -309,7 +346,7 @@ pub fn pack_cells(
     let mut items = Vec::new();
     let mut at = 0;
     for table in &tables {
-        let (mut here, tail) = rest.split_at(table.0.len());
+        let (mut here, tail) = rest.split_at(table.entity.len());
         rest = tail;
         let mut from = 0;
         while !here.is_empty() {
@@ -321,38 +358,14 @@ pub fn pack_cells(
             at += size;
         }
     }
-    let changed = map_items(pool_for(pool, n), items, |(to, table, from, at)| {
-        let (entity, pos, theta, len, rate, pop) = table;
-        let range = from..from + to.len();
+    let changed = map_items(pool_for(pool, n), items, |(mut to, table, from, at)| {
         // The part of this range that held cells before.
         let kept = to.len().min(old.saturating_sub(at));
-        let changed = if compare {
-            changed_cells(&to, table, from, kept, at)
-        } else {
-            None
-        };
-        to.entity.copy_from_slice(&entity[range.clone()]);
-        for (x, p) in to.pos.iter_mut().zip(&pos[range.clone()]) {
-            *x = p.0;
+        let same = to.entity[..kept] == table.entity[from..from + kept];
+        match written {
+            Some(tick) if same => pack_written(&mut to, table, from, kept, at, tick, compare),
+            _ => pack_range(&mut to, table, from, kept, at, compare && same),
         }
-        for (x, o) in to.theta.iter_mut().zip(&theta[range.clone()]) {
-            *x = o.0;
-        }
-        for (x, l) in to.len.iter_mut().zip(&len[range.clone()]) {
-            *x = l.0;
-        }
-        match rate {
-            Some(rate) => {
-                for (x, g) in to.rate.iter_mut().zip(&rate[range.clone()]) {
-                    *x = g.0;
-                }
-            }
-            None => to.rate.fill(0.0),
-        }
-        for (x, p) in to.pop.iter_mut().zip(&pop[range]) {
-            *x = p.0;
-        }
-        changed
     });
     if !compare {
         return None;
@@ -367,27 +380,130 @@ pub fn pack_cells(
     Some(all)
 }
 
-/// For [`pack_cells`]: the packed indices (from `at`) of the first `kept`
-/// cells of range `to` whose position, angle or length differ from the
-/// table's, bit for bit; `None` when an entity differs or more than
-/// [`MAX_CHANGED`] cells do.
-fn changed_cells(
-    to: &crate::neighbours::CellSlicesMut<'_>,
-    (entity, pos, theta, len, _, _): &PackTable,
+/// For [`pack_cells`]: copy the cells of `table` from row `from` into
+/// range `to` (packed from `at`); with `compare` (the first `kept` are
+/// the same entities as before), first the packed indices of those of
+/// them whose values differ, bit for bit ([`changed_cells`]).
+fn pack_range(
+    to: &mut CellSlicesMut<'_>,
+    table: &PackTable,
     from: usize,
     kept: usize,
     at: usize,
+    compare: bool,
 ) -> Option<Vec<usize>> {
-    let range = from..from + kept;
-    if to.entity[..kept] != entity[range.clone()] {
-        return None;
+    let range = from..from + to.len();
+    let changed = if compare {
+        changed_cells(to, table, from, 0..kept, at)
+    } else {
+        None
+    };
+    to.entity.copy_from_slice(&table.entity[range.clone()]);
+    for (x, p) in to.pos.iter_mut().zip(&table.pos[range.clone()]) {
+        *x = p.0;
     }
+    for (x, o) in to.theta.iter_mut().zip(&table.theta[range.clone()]) {
+        *x = o.0;
+    }
+    for (x, l) in to.len.iter_mut().zip(&table.len[range.clone()]) {
+        *x = l.0;
+    }
+    copy_rates(to, table, range);
+    changed
+}
+
+/// [`pack_range`] for a range whose first `kept` cells are the same
+/// entities as when `state` was written back at `tick`: of those, only the
+/// cells changed since (by their change ticks) are compared and copied,
+/// and the cells after `kept` (new ones) copied. The growth rates and
+/// populations are copied in full (no stage writes them each step).
+fn pack_written(
+    to: &mut CellSlicesMut<'_>,
+    table: &PackTable,
+    from: usize,
+    kept: usize,
+    at: usize,
+    tick: Tick,
+    compare: bool,
+) -> Option<Vec<usize>> {
+    let [pos_t, theta_t, len_t] = table.changed.map(|t| &t[from..from + kept]);
+    // One branch-free pass over the ticks; nearly always none changed.
+    let mut any = false;
+    for k in 0..kept {
+        any |= (pos_t[k] != tick) | (theta_t[k] != tick) | (len_t[k] != tick);
+    }
+    let mut changed = compare.then(Vec::new);
+    if any {
+        for k in 0..kept {
+            if pos_t[k] == tick && theta_t[k] == tick && len_t[k] == tick {
+                continue;
+            }
+            if let Some(c) = &mut changed {
+                let c0 = changed_cells(to, table, from, k..k + 1, at);
+                match c0 {
+                    Some(c0) => c.extend(c0),
+                    None => changed = None,
+                }
+                if changed.as_ref().is_some_and(|c| c.len() > MAX_CHANGED) {
+                    changed = None;
+                }
+            }
+            let i = from + k;
+            to.pos[k] = table.pos[i].0;
+            to.theta[k] = table.theta[i].0;
+            to.len[k] = table.len[i].0;
+        }
+    }
+    // The cells after `kept` are new to `state`.
+    let new = from + kept..from + to.len();
+    to.entity[kept..].copy_from_slice(&table.entity[new.clone()]);
+    for (k, i) in (kept..).zip(new) {
+        to.pos[k] = table.pos[i].0;
+        to.theta[k] = table.theta[i].0;
+        to.len[k] = table.len[i].0;
+    }
+    copy_rates(to, table, from..from + to.len());
+    changed
+}
+
+/// Copy the growth rates (0 for a table without them) and populations of
+/// `table`'s rows `range` into `to`.
+fn copy_rates(to: &mut CellSlicesMut<'_>, table: &PackTable, range: std::ops::Range<usize>) {
+    match table.rate {
+        Some(rate) => {
+            for (x, g) in to.rate.iter_mut().zip(&rate[range.clone()]) {
+                *x = g.0;
+            }
+        }
+        None => to.rate.fill(0.0),
+    }
+    for (x, p) in to.pop.iter_mut().zip(&table.pop[range]) {
+        *x = p.0;
+    }
+}
+
+/// For [`pack_cells`]: the packed indices (from `at`) of the cells `cells`
+/// of range `to` (indices into it, the same entities as the table's rows
+/// from `from`) whose position, angle or length differ from the table's,
+/// bit for bit; `None` when more than [`MAX_CHANGED`] cells do.
+fn changed_cells(
+    to: &CellSlicesMut<'_>,
+    table: &PackTable,
+    from: usize,
+    cells: std::ops::Range<usize>,
+    at: usize,
+) -> Option<Vec<usize>> {
+    let rows = from + cells.start..from + cells.end;
     let same_bits = |a: f64, b: f64| a.to_bits() == b.to_bits();
     let mut changed = Vec::new();
-    let values = (to.pos.iter().zip(&pos[range.clone()]))
-        .zip(to.theta.iter().zip(&theta[range.clone()]))
-        .zip(to.len.iter().zip(&len[range]));
-    for (k, ((p, t), l)) in values.enumerate() {
+    let values = (to.pos[cells.clone()].iter().zip(&table.pos[rows.clone()]))
+        .zip(
+            to.theta[cells.clone()]
+                .iter()
+                .zip(&table.theta[rows.clone()]),
+        )
+        .zip(to.len[cells.clone()].iter().zip(&table.len[rows]));
+    for (k, ((p, t), l)) in (cells.start..).zip(values) {
         let same = same_bits(p.0.x, p.1.0.x)
             && same_bits(p.0.y, p.1.0.y)
             && same_bits(*t.0, t.1.0)
@@ -574,12 +690,13 @@ pub fn rebuild_neighbour_grid(
     (physics, workers, law): (Res<Physics>, Res<Workers>, Res<Law>),
     mut times: ResMut<StageTimes>,
     mut failure: ResMut<SimFailure>,
-    (mut count, mut carry): (ResMut<CellCount>, ResMut<CarriedForces>),
+    (mut count, mut carry, written): (ResMut<CellCount>, ResMut<CarriedForces>, Res<WrittenBack>),
 ) {
     let start = Instant::now();
     let carried = std::mem::take(&mut carry.carried);
     let old = state.len();
-    let changed = pack_cells(&cells, &mut state, workers.pool.as_ref(), carried);
+    let pool = workers.pool.as_ref();
+    let changed = pack_cells(&cells, &mut state, pool, carried, written.0);
     count.0 = state.len();
     let same_law = carry.law == Some(law.0);
     // The list evaluated the carried forces at these very cells, so it is
@@ -695,6 +812,7 @@ pub fn integrate_cells(
         ResMut<CarriedForces>,
         ResMut<StepCounts>,
     ),
+    (mut written, tick): (ResMut<WrittenBack>, SystemChangeTick),
 ) {
     let guard = guard.map_or_else(StepGuard::default, |g| *g);
     let reused = std::mem::take(&mut carry.reused);
@@ -720,6 +838,9 @@ pub fn integrate_cells(
     } else {
         f64::INFINITY
     };
+    // From here until it is written back, the packed state may differ
+    // from the cells'.
+    written.0 = None;
     let result = stepper.0.step(&mut state, &mut dynamics, max_dt);
     carry.spare = dynamics.take_scratch();
     drop(dynamics);
@@ -771,6 +892,9 @@ pub fn integrate_cells(
         return;
     }
     write_back(&mut cells, &state, workers.pool.as_ref());
+    // Every cell's three ticks are this run's now (`write_back` and the
+    // `Mut`s of its fallback both mark them so).
+    written.0 = Some(tick.this_run());
     if report.forces_at_end {
         std::mem::swap(&mut *forces, &mut carry.spare);
         carry.carried = true;
@@ -853,7 +977,7 @@ pub fn pack_frame_cells(
     mut failure: ResMut<SimFailure>,
 ) {
     let frame = &mut *frame;
-    pack_cells(&cells, &mut frame.state, None, false);
+    pack_cells(&cells, &mut frame.state, None, false, None);
     if let Err(e) = crate::measure::fill_frame(frame, &law, populations.list.len()) {
         failure.0.get_or_insert(e.to_string());
     }
@@ -903,6 +1027,7 @@ impl Plugin for SimulationPlugin {
             .add_schedule(observe)
             .insert_resource(Workers::new(self.threads))
             .init_resource::<CellState>()
+            .init_resource::<WrittenBack>()
             .init_resource::<NeighbourList>()
             .init_resource::<crate::neighbour_list::NewDivisions>()
             .init_resource::<ContactForces>()

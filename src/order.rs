@@ -34,7 +34,7 @@
 //! The decision depends on the cells only, so a run is still the same on
 //! any number of threads.
 
-use crate::engine::{PackQuery, StageTimes, Workers, in_packed_order, pack_cells};
+use crate::engine::{PackQuery, StageTimes, Workers, pack_cells};
 use crate::growth::SimFailure;
 use crate::integrate::ActiveStepper;
 use crate::neighbour_list::NeighbourList;
@@ -164,7 +164,7 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
     world.resource_scope(|world, mut state: Mut<CellState>| {
         let cells = pack.get(world).expect("the pack query is valid");
         let pool = world.resource::<Workers>().pool.as_ref();
-        pack_cells(&cells, &mut state, pool, false);
+        pack_cells(&cells, &mut state, pool, false, None);
     });
     let state = world.resource::<CellState>();
     let top = old.iter().map(|e| e.index_u32()).max().unwrap_or(0) as usize;
@@ -195,13 +195,9 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
 /// (the tables' rows one table after the other, the tables in
 /// [`crate::engine::in_packed_order`]).
 pub fn packed_tables(cells: &PackQuery) -> Vec<usize> {
-    let tables = in_packed_order(
-        cells
-            .contiguous_iter()
-            .expect("the packed components are stored in tables"),
-        |t| t.4.is_some(),
-    );
-    tables.iter().map(|t| t.0.len()).collect()
+    (crate::engine::pack_tables(cells).iter())
+        .map(|t| t.entity.len())
+        .collect()
 }
 
 /// The cells to move to the end of their table, in turn, so that each

@@ -720,3 +720,108 @@ fn a_non_finite_growth_rate_stops_the_run_before_the_write_back() {
         assert!(q.iter(world).all(|(_, l)| l.0.is_finite()));
     }
 }
+
+/// What [`compare_with_a_fresh_packing`] saw.
+#[derive(Resource, Default)]
+struct FreshPacking {
+    steps: usize,
+    differ: Vec<String>,
+}
+
+/// After the neighbour stage: the packed state it left against a full
+/// packing of the cells, bit for bit.
+fn compare_with_a_fresh_packing(
+    cells: colony::engine::PackQuery,
+    state: Res<colony::neighbours::CellState>,
+    mut seen: ResMut<FreshPacking>,
+) {
+    let mut fresh = colony::neighbours::CellState::default();
+    colony::engine::pack_cells(&cells, &mut fresh, None, false, None);
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let pos = |v: &[DVec2]| {
+        v.iter()
+            .map(|p| (p.x.to_bits(), p.y.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    seen.steps += 1;
+    let same = fresh.entity == state.entity
+        && pos(&fresh.pos) == pos(&state.pos)
+        && bits(&fresh.theta) == bits(&state.theta)
+        && bits(&fresh.len) == bits(&state.len)
+        && bits(&fresh.rate) == bits(&state.rate)
+        && fresh.pop == state.pop;
+    if !same {
+        let step = seen.steps;
+        seen.differ
+            .push(format!("step {step}, {} cells", state.len()));
+    }
+}
+
+#[test]
+fn the_packed_state_is_the_cells_though_a_step_reads_only_those_changed_since_its_write_back() {
+    use colony::components::{Length, Orientation};
+    use colony::engine::SimulationSystems;
+    // With carried forces (adaptive-rkc1 compares the cells' bits) and
+    // without (Euler), past 512 cells (the pool's threshold) on two threads.
+    for (stepper, division_time) in [
+        ("AdaptiveRkc1(tolerance: 0.01)", 300),
+        ("Euler(dt: 0.005)", 15),
+    ] {
+        let mut s = scenario(&format!(
+            r#"(
+                populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 8)],
+                stepper: {stepper},
+                physics: (division_time: {division_time}),
+                stop: (cells: 560, time: 10000.0),
+                output: (frame_interval: 10000.0, snapshot_interval: None),
+                plugins: [droplet(counts: {{"A": 20, "B": 20}})],
+            )"#
+        ));
+        let mut app = build_app(&mut s, 2).unwrap();
+        app.init_resource::<FreshPacking>().add_systems(
+            SimStep,
+            compare_with_a_fresh_packing
+                .after(SimulationSystems::RebuildNeighbours)
+                .before(SimulationSystems::ContactForces),
+        );
+        let world = app.world_mut();
+        let mut steps = 0;
+        while world.resource::<colony::engine::CellCount>().0 < 560 {
+            // Between steps, other systems change cells a little: a
+            // position, an angle, a length, a growth rate, in turn.
+            let k = steps * 37;
+            match steps % 5 {
+                0 => {
+                    let mut q = world.query::<&mut Position>();
+                    let n = q.iter(world).len();
+                    q.iter_mut(world).nth(k % n).unwrap().0.x += 1e-9;
+                }
+                1 => {
+                    let mut q = world.query::<&mut Orientation>();
+                    let n = q.iter(world).len();
+                    q.iter_mut(world).nth(k % n).unwrap().0 += 1e-9;
+                }
+                2 => {
+                    let mut q = world.query::<&mut Length>();
+                    let n = q.iter(world).len();
+                    q.iter_mut(world).nth(k % n).unwrap().0 *= 1.0 - 1e-9;
+                }
+                3 => {
+                    let mut q = world.query::<&mut GrowthRate>();
+                    let n = q.iter(world).len();
+                    q.iter_mut(world).nth(k % n).unwrap().0 *= 1.0 + 1e-6;
+                }
+                _ => {}
+            }
+            world.run_schedule(SimStep);
+            if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+                panic!("{stepper}: simulation failure: {e}");
+            }
+            steps += 1;
+        }
+        let seen = world.resource::<FreshPacking>();
+        assert_eq!(seen.steps, steps);
+        assert!(seen.differ.is_empty(), "{stepper}: {:?}", seen.differ);
+        assert!(steps > 100, "{stepper}: {steps} steps");
+    }
+}
