@@ -1265,6 +1265,28 @@ pub enum ErrorNorm {
     Rms,
     /// The largest over the cells.
     Max,
+    /// The root mean square over each population's cells, the largest of
+    /// them: a small population (the tracer ring's 25 passive rods among a
+    /// thousand growing cells) is held to the tolerance as the others are,
+    /// where the colony's mean hardly sees it.
+    PopulationRms,
+}
+
+/// [`ErrorNorm::PopulationRms`] of the cells' `errors`, `pop` their
+/// populations.
+fn population_rms(errors: &[f64], pop: &[u16]) -> f64 {
+    let mut sums: Vec<(f64, usize)> = Vec::new();
+    for (&e, &p) in errors.iter().zip(pop) {
+        let p = p as usize;
+        if p >= sums.len() {
+            sums.resize(p + 1, (0.0, 0));
+        }
+        sums[p].0 += e * e;
+        sums[p].1 += 1;
+    }
+    (sums.iter().filter(|s| s.1 > 0))
+        .map(|&(sq, k)| (sq / k as f64).sqrt())
+        .fold(0.0, f64::max)
 }
 
 /// Second-order RKC with the embedded error estimate and step-size control
@@ -1524,8 +1546,10 @@ impl Stepper for AdaptiveRkc {
                     self.last_error_cell = i;
                 }
             }
-            if self.norm == ErrorNorm::Rms {
-                error = (sum_sq / state.len().max(1) as f64).sqrt();
+            match self.norm {
+                ErrorNorm::Rms => error = (sum_sq / state.len().max(1) as f64).sqrt(),
+                ErrorNorm::Max => {}
+                ErrorNorm::PopulationRms => error = population_rms(&self.cell_error, &state.pop),
             }
             let err = error / self.tolerance;
             let finite = err.is_finite() && max_move.is_finite();
@@ -1624,6 +1648,24 @@ mod tests {
     /// A step's move is its outline's: a turn moves a rod by the turn times
     /// its axis half-length `(l − d)/2`, so a disk (`l = d`) that spins does
     /// not move, and a centre's move counts in full.
+    #[test]
+    fn the_population_norm_is_the_largest_populations_root_mean_square() {
+        // Population 0: errors 3 and 4 (rms 3.536); population 2: one
+        // error of 1; population 1 has no cells.
+        let rms = super::population_rms(&[3.0, 1.0, 4.0], &[0, 2, 0]);
+        assert!((rms - (12.5f64).sqrt()).abs() < 1e-15, "{rms}");
+        // A few large errors among many small ones: the colony's mean
+        // hides them, their own population's does not.
+        let mut errors = vec![1e-4; 1000];
+        let mut pop = vec![0u16; 1000];
+        errors.extend([1e-2; 25]);
+        pop.extend([1u16; 25]);
+        let colony = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+        assert!(colony < 2e-3, "{colony}");
+        assert_eq!(super::population_rms(&errors, &pop), 1e-2);
+        assert_eq!(super::population_rms(&[], &[]), 0.0);
+    }
+
     #[test]
     fn a_step_moves_a_rod_as_far_as_its_outline_moves() {
         let (width, friction, dt) = (1.0, 1.0, 0.01);

@@ -62,9 +62,10 @@ struct Cli {
     tolerance: Option<f64>,
     /// How adaptive-rkc and adaptive-rkc1 reduce the cells' local errors to
     /// the one number they hold below the tolerance: rms (root mean square
-    /// over the cells, the default) or max (the largest: every cell's error
-    /// is bounded).
-    #[arg(long, value_name = "NORM", value_parser = ["rms", "max"])]
+    /// over the cells, the default), max (the largest: every cell's error
+    /// is bounded) or population-rms (each population's root mean square,
+    /// the largest: a small population counts as much as a large one).
+    #[arg(long, value_name = "NORM", value_parser = ["rms", "max", "population-rms"])]
     error_norm: Option<String>,
     /// Print nothing but errors.
     #[arg(long, short, global = true)]
@@ -968,12 +969,12 @@ fn plot(
     Ok(ExitCode::SUCCESS)
 }
 
-/// `rms` or `max` (clap has checked it is one of them).
+/// `rms`, `max` or `population-rms` (clap has checked it is one of them).
 fn parse_norm(name: &str) -> colony::integrate::ErrorNorm {
-    if name == "max" {
-        colony::integrate::ErrorNorm::Max
-    } else {
-        colony::integrate::ErrorNorm::Rms
+    match name {
+        "max" => colony::integrate::ErrorNorm::Max,
+        "population-rms" => colony::integrate::ErrorNorm::PopulationRms,
+        _ => colony::integrate::ErrorNorm::Rms,
     }
 }
 

@@ -125,9 +125,12 @@ pub enum StepperSpec {
         #[serde(default)]
         spectral_radius: crate::integrate::SpectralEstimate,
         /// How the cells' errors become one number: `Rms` (default, the
-        /// RKC code's root mean square over the cells) or `Max` (the
+        /// RKC code's root mean square over the cells), `Max` (the
         /// largest, as adaptive-heun; the contacts' torque jumps make it
-        /// take very small steps on large colonies, BENCHMARKS.md).
+        /// take very small steps on large colonies, BENCHMARKS.md) or
+        /// `PopulationRms` (each population's root mean square, the
+        /// largest: a small population, such as passive tracers, counts
+        /// as much as a large one).
         #[serde(default)]
         error_norm: crate::integrate::ErrorNorm,
     },
@@ -1048,6 +1051,14 @@ mod tests {
             StepperSpec::AdaptiveRkc {
                 spectral_radius: crate::integrate::SpectralEstimate::Gershgorin,
                 error_norm: crate::integrate::ErrorNorm::Max,
+                ..
+            }
+        ));
+        let s = settings("(stepper: AdaptiveRkc1(error_norm: PopulationRms))");
+        assert!(matches!(
+            s.stepper,
+            StepperSpec::AdaptiveRkc1 {
+                error_norm: crate::integrate::ErrorNorm::PopulationRms,
                 ..
             }
         ));

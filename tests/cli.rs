@@ -1578,6 +1578,17 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
     let ron = read(&out.join("run.ron"));
     assert!(ron.contains("error_norm: Max"), "{ron}");
     assert!(ron.contains("tolerance: 0.01"), "{ron}");
+    let out = tmp.path().join("population");
+    let args = [
+        "--stepper",
+        "adaptive-rkc1",
+        "--error-norm",
+        "population-rms",
+    ];
+    let o = run_smoke(&out, &args);
+    assert_success(&o, "adaptive-rkc1 with --error-norm population-rms");
+    let ron = read(&out.join("run.ron"));
+    assert!(ron.contains("error_norm: PopulationRms"), "{ron}");
     let o = run_smoke(&tmp.path().join("euler"), &["--error-norm", "max"]);
     assert_input_error(&o, &["--error-norm", "adaptive-rkc1 only", "euler"]);
     let o = run_smoke(
