@@ -762,17 +762,19 @@ fn the_packed_state_is_the_cells_though_a_step_reads_only_those_changed_since_it
     use colony::components::{Length, Orientation};
     use colony::engine::SimulationSystems;
     // With carried forces (adaptive-rkc1 compares the cells' bits) and
-    // without (Euler), past 512 cells (the pool's threshold) on two threads.
-    for (stepper, division_time) in [
-        ("AdaptiveRkc1(tolerance: 0.01)", 300),
-        ("Euler(dt: 0.005)", 15),
+    // without (Euler), past 512 cells (the pool's threshold) on two threads;
+    // adaptive-rkc1 past 1,024, where the tables are put in the list's
+    // order after rebuilds (`colony::order`).
+    for (stepper, division_time, cells) in [
+        ("AdaptiveRkc1(tolerance: 0.01)", 300, 1400),
+        ("Euler(dt: 0.005)", 15, 560),
     ] {
         let mut s = scenario(&format!(
             r#"(
                 populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 8)],
                 stepper: {stepper},
                 physics: (division_time: {division_time}),
-                stop: (cells: 560, time: 10000.0),
+                stop: (cells: {cells}, time: 10000.0),
                 output: (frame_interval: 10000.0, snapshot_interval: None),
                 plugins: [droplet(counts: {{"A": 20, "B": 20}})],
             )"#
@@ -786,7 +788,7 @@ fn the_packed_state_is_the_cells_though_a_step_reads_only_those_changed_since_it
         );
         let world = app.world_mut();
         let mut steps = 0;
-        while world.resource::<colony::engine::CellCount>().0 < 560 {
+        while world.resource::<colony::engine::CellCount>().0 < cells {
             // Between steps, other systems change cells a little: a
             // position, an angle, a length, a growth rate, in turn.
             let k = steps * 37;
@@ -823,5 +825,7 @@ fn the_packed_state_is_the_cells_though_a_step_reads_only_those_changed_since_it
         assert_eq!(seen.steps, steps);
         assert!(seen.differ.is_empty(), "{stepper}: {:?}", seen.differ);
         assert!(steps > 100, "{stepper}: {steps} steps");
+        let reorders = world.resource::<colony::order::CellOrder>().reorders;
+        assert!(cells < 1024 || reorders > 0, "{stepper}: no reorder");
     }
 }
