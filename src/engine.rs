@@ -392,23 +392,11 @@ fn pack_range(
     at: usize,
     compare: bool,
 ) -> Option<Vec<usize>> {
-    let range = from..from + to.len();
-    let changed = if compare {
-        changed_cells(to, table, from, 0..kept, at)
-    } else {
-        None
-    };
-    to.entity.copy_from_slice(&table.entity[range.clone()]);
-    for (x, p) in to.pos.iter_mut().zip(&table.pos[range.clone()]) {
-        *x = p.0;
-    }
-    for (x, o) in to.theta.iter_mut().zip(&table.theta[range.clone()]) {
-        *x = o.0;
-    }
-    for (x, l) in to.len.iter_mut().zip(&table.len[range.clone()]) {
-        *x = l.0;
-    }
-    copy_rates(to, table, range);
+    let changed = compare
+        .then(|| changed_cells(to, table, from, 0..kept, at))
+        .flatten();
+    copy_cells(to, table, from, 0..to.len());
+    copy_rates(to, table, from..from + to.len());
     changed
 }
 
@@ -427,43 +415,53 @@ fn pack_written(
     compare: bool,
 ) -> Option<Vec<usize>> {
     let [pos_t, theta_t, len_t] = table.changed.map(|t| &t[from..from + kept]);
+    let dirty = |k: usize| (pos_t[k] != tick) | (theta_t[k] != tick) | (len_t[k] != tick);
     // One branch-free pass over the ticks; nearly always none changed.
     let mut any = false;
     for k in 0..kept {
-        any |= (pos_t[k] != tick) | (theta_t[k] != tick) | (len_t[k] != tick);
+        any |= dirty(k);
     }
+    let dirty_cells = || (0..kept).filter(|&k| dirty(k));
     let mut changed = compare.then(Vec::new);
     if any {
-        for k in 0..kept {
-            if pos_t[k] == tick && theta_t[k] == tick && len_t[k] == tick {
-                continue;
-            }
-            if let Some(c) = &mut changed {
-                let c0 = changed_cells(to, table, from, k..k + 1, at);
-                match c0 {
-                    Some(c0) => c.extend(c0),
-                    None => changed = None,
-                }
-                if changed.as_ref().is_some_and(|c| c.len() > MAX_CHANGED) {
-                    changed = None;
-                }
-            }
-            let i = from + k;
-            to.pos[k] = table.pos[i].0;
-            to.theta[k] = table.theta[i].0;
-            to.len[k] = table.len[i].0;
+        if compare {
+            changed = changed_cells(to, table, from, dirty_cells(), at);
+        }
+        for k in dirty_cells() {
+            copy_cells(to, table, from, k..k + 1);
         }
     }
     // The cells after `kept` are new to `state`.
-    let new = from + kept..from + to.len();
-    to.entity[kept..].copy_from_slice(&table.entity[new.clone()]);
-    for (k, i) in (kept..).zip(new) {
-        to.pos[k] = table.pos[i].0;
-        to.theta[k] = table.theta[i].0;
-        to.len[k] = table.len[i].0;
-    }
+    copy_cells(to, table, from, kept..to.len());
     copy_rates(to, table, from..from + to.len());
     changed
+}
+
+/// Copy the entities, positions, angles and lengths of the cells `cells`
+/// of range `to` (indices into it) from `table`'s rows from `from`.
+fn copy_cells(
+    to: &mut CellSlicesMut<'_>,
+    table: &PackTable,
+    from: usize,
+    cells: std::ops::Range<usize>,
+) {
+    let rows = from + cells.start..from + cells.end;
+    to.entity[cells.clone()].copy_from_slice(&table.entity[rows.clone()]);
+    for (x, p) in to.pos[cells.clone()]
+        .iter_mut()
+        .zip(&table.pos[rows.clone()])
+    {
+        *x = p.0;
+    }
+    for (x, o) in to.theta[cells.clone()]
+        .iter_mut()
+        .zip(&table.theta[rows.clone()])
+    {
+        *x = o.0;
+    }
+    for (x, l) in to.len[cells].iter_mut().zip(&table.len[rows]) {
+        *x = l.0;
+    }
 }
 
 /// Copy the growth rates (0 for a table without them) and populations of
@@ -483,31 +481,24 @@ fn copy_rates(to: &mut CellSlicesMut<'_>, table: &PackTable, range: std::ops::Ra
 }
 
 /// For [`pack_cells`]: the packed indices (from `at`) of the cells `cells`
-/// of range `to` (indices into it, the same entities as the table's rows
-/// from `from`) whose position, angle or length differ from the table's,
-/// bit for bit; `None` when more than [`MAX_CHANGED`] cells do.
+/// of range `to` (indices into it, in order, the same entities as the
+/// table's rows from `from`) whose position, angle or length differ from
+/// the table's, bit for bit; `None` when more than [`MAX_CHANGED`] cells do.
 fn changed_cells(
     to: &CellSlicesMut<'_>,
     table: &PackTable,
     from: usize,
-    cells: std::ops::Range<usize>,
+    cells: impl IntoIterator<Item = usize>,
     at: usize,
 ) -> Option<Vec<usize>> {
-    let rows = from + cells.start..from + cells.end;
     let same_bits = |a: f64, b: f64| a.to_bits() == b.to_bits();
     let mut changed = Vec::new();
-    let values = (to.pos[cells.clone()].iter().zip(&table.pos[rows.clone()]))
-        .zip(
-            to.theta[cells.clone()]
-                .iter()
-                .zip(&table.theta[rows.clone()]),
-        )
-        .zip(to.len[cells.clone()].iter().zip(&table.len[rows]));
-    for (k, ((p, t), l)) in (cells.start..).zip(values) {
-        let same = same_bits(p.0.x, p.1.0.x)
-            && same_bits(p.0.y, p.1.0.y)
-            && same_bits(*t.0, t.1.0)
-            && same_bits(*l.0, l.1.0);
+    for k in cells {
+        let (p, q) = (to.pos[k], table.pos[from + k].0);
+        let same = same_bits(p.x, q.x)
+            && same_bits(p.y, q.y)
+            && same_bits(to.theta[k], table.theta[from + k].0)
+            && same_bits(to.len[k], table.len[from + k].0);
         if !same {
             changed.push(at + k);
             if changed.len() > MAX_CHANGED {
@@ -721,7 +712,7 @@ pub fn rebuild_neighbour_grid(
         // The list's last update was at the cells as carried (the step's
         // result): only the changed cells and the new ones need a look.
         let known = changed.as_deref().filter(|_| same_law);
-        if let Err(e) = list.update_known(&state, physics.width, workers.pool.as_ref(), known) {
+        if let Err(e) = list.update_known(&state, physics.width, pool, known) {
             failure.0.get_or_insert(e.to_string());
         }
         carry.patch = only_mothers;
