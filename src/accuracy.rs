@@ -50,7 +50,8 @@ use std::time::Duration;
 #[derive(Clone, Debug, PartialEq)]
 pub struct Rung {
     /// Stepper name (`euler`, `heun`, `rkc`, `adaptive-heun`, `adaptive-rkc`,
-    /// `backward-euler`, `adaptive-backward-euler`), or [`ADAPTIVE_RKC_MAX`].
+    /// `backward-euler`, `adaptive-backward-euler`), or one of [`NORMED_METHODS`]
+    /// with a norm's suffix ([`normed_method`], e.g. [`ADAPTIVE_RKC_MAX`]).
     pub method: String,
     /// Fixed step, or an adaptive method's first step (time units).
     pub dt: Option<f64>,
@@ -62,17 +63,44 @@ pub struct Rung {
 /// error bounded) in a ladder, its tables and its run folders.
 pub const ADAPTIVE_RKC_MAX: &str = "adaptive-rkc-max";
 
+/// The adaptive methods whose error norm a ladder can set, and the suffix
+/// of each norm but the default (rms) in a rung's method name: a rung
+/// `adaptive-rkc1-population-rms` runs adaptive-rkc1 with
+/// [`ErrorNorm::PopulationRms`](crate::integrate::ErrorNorm::PopulationRms),
+/// under that name in the tables, charts and run folders.
+pub const NORMED_METHODS: [&str; 2] = ["adaptive-rkc", "adaptive-rkc1"];
+
+/// The suffix of `norm` in a rung's method name (`None` for rms, which
+/// keeps the method's own name).
+pub fn norm_suffix(norm: crate::integrate::ErrorNorm) -> Option<&'static str> {
+    use crate::integrate::ErrorNorm;
+    match norm {
+        ErrorNorm::Rms => None,
+        ErrorNorm::Max => Some("max"),
+        ErrorNorm::PopulationRms => Some("population-rms"),
+    }
+}
+
+/// The method name of a rung that runs `method` with `norm`.
+pub fn normed_method(method: &str, norm: crate::integrate::ErrorNorm) -> String {
+    match norm_suffix(norm) {
+        Some(suffix) => format!("{method}-{suffix}"),
+        None => method.to_string(),
+    }
+}
+
 impl Rung {
     /// The stepper to run and the error norm to impose, if any.
     fn stepper(&self) -> (String, Option<crate::integrate::ErrorNorm>) {
-        if self.method == ADAPTIVE_RKC_MAX {
-            (
-                "adaptive-rkc".into(),
-                Some(crate::integrate::ErrorNorm::Max),
-            )
-        } else {
-            (self.method.clone(), None)
+        use crate::integrate::ErrorNorm;
+        for method in NORMED_METHODS {
+            for norm in [ErrorNorm::Max, ErrorNorm::PopulationRms] {
+                if self.method == normed_method(method, norm) {
+                    return (method.into(), Some(norm));
+                }
+            }
         }
+        (self.method.clone(), None)
     }
 
     fn label(&self) -> String {
@@ -896,4 +924,51 @@ fn write_tables(report: &AccuracyReport, d: f64, out: &Path) -> Result<(), RunEr
     let path = out.join("band.csv");
     std::fs::write(&path, text).map_err(|e| RunError::Io(format!("{}: {e}", path.display())))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{ADAPTIVE_RKC_MAX, Rung, normed_method};
+    use crate::integrate::ErrorNorm;
+
+    fn rung(method: &str) -> Rung {
+        Rung {
+            method: method.into(),
+            dt: Some(0.005),
+            tolerance: Some(1e-2),
+        }
+    }
+
+    /// A rung named with a norm runs its method with that norm; the
+    /// method's own name is its default norm, and other names are steppers
+    /// as they stand.
+    #[test]
+    fn a_rung_named_with_a_norm_runs_its_method_with_it() {
+        assert_eq!(
+            normed_method("adaptive-rkc", ErrorNorm::Max),
+            ADAPTIVE_RKC_MAX
+        );
+        assert_eq!(
+            normed_method("adaptive-rkc1", ErrorNorm::Rms),
+            "adaptive-rkc1"
+        );
+        for method in ["adaptive-rkc", "adaptive-rkc1"] {
+            for norm in [ErrorNorm::Max, ErrorNorm::PopulationRms] {
+                let named = normed_method(method, norm);
+                assert_ne!(named, method);
+                assert_eq!(rung(&named).stepper(), (method.to_string(), Some(norm)));
+            }
+            assert_eq!(rung(method).stepper(), (method.to_string(), None));
+        }
+        assert_eq!(
+            rung("adaptive-rkc1-population-rms").stepper(),
+            ("adaptive-rkc1".to_string(), Some(ErrorNorm::PopulationRms))
+        );
+        assert_eq!(rung("euler").stepper(), ("euler".to_string(), None));
+        // Not a norm's suffix: passed on, for the stepper's parser to refuse.
+        assert_eq!(
+            rung("adaptive-rkc-l2").stepper(),
+            ("adaptive-rkc-l2".to_string(), None)
+        );
+    }
 }

@@ -210,9 +210,11 @@ enum Command {
         /// (only with --methods naming it).
         #[arg(long, value_delimiter = ',', value_name = "TOLS")]
         implicit_tolerance: Vec<f64>,
-        /// Error norm of the ladder's adaptive-rkc rungs (see --error-norm);
-        /// with max their run folders are named adaptive-rkc-max_….
-        #[arg(long, value_name = "NORM", default_value = "rms", value_parser = ["rms", "max"])]
+        /// Error norm of the ladder's adaptive-rkc and adaptive-rkc1 rungs
+        /// (see --error-norm); with max or population-rms the rungs are named
+        /// with it (adaptive-rkc-max, adaptive-rkc1-population-rms) in the
+        /// tables, charts and run folders.
+        #[arg(long, value_name = "NORM", default_value = "rms", value_parser = ["rms", "max", "population-rms"])]
         rkc_error_norm: String,
         /// Force-kernel threads of each run [default: all cores].
         #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
@@ -591,7 +593,7 @@ fn main() -> ExitCode {
                 implicit_dt,
                 implicit_tolerance,
             ],
-            rkc_max_norm: parse_norm(rkc_error_norm) == colony::integrate::ErrorNorm::Max,
+            rkc_norm: parse_norm(rkc_error_norm),
             threads: *threads,
             quiet: cli.quiet,
         }),
@@ -828,8 +830,8 @@ struct AccuracyArgs<'a> {
     /// Per stepper of `StepperSpec::NAMES`, in its order: the steps of a
     /// fixed-step method, the tolerances of an adaptive one.
     lists: [&'a Vec<f64>; StepperSpec::NAMES.len()],
-    /// Run the adaptive-rkc rungs with the max error norm.
-    rkc_max_norm: bool,
+    /// The error norm of the adaptive-rkc and adaptive-rkc1 rungs.
+    rkc_norm: colony::integrate::ErrorNorm,
     threads: Option<u32>,
     quiet: bool,
 }
@@ -862,10 +864,11 @@ fn accuracy(a: AccuracyArgs) -> Result<ExitCode, RunError> {
             }));
         }
     }
-    if a.rkc_max_norm {
-        for r in ladder.iter_mut().filter(|r| r.method == "adaptive-rkc") {
-            r.method = colony::accuracy::ADAPTIVE_RKC_MAX.into();
-        }
+    for r in ladder
+        .iter_mut()
+        .filter(|r| colony::accuracy::NORMED_METHODS.contains(&r.method.as_str()))
+    {
+        r.method = colony::accuracy::normed_method(&r.method, a.rkc_norm);
     }
     let out = a.out.clone().unwrap_or_else(|| {
         let stem = a

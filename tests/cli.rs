@@ -1621,6 +1621,34 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
     assert!(dir.starts_with("adaptive-rkc-max_tol1e-2_seed"), "{dir}");
     let ron = read(&acc.join("runs").join(&dir).join("run.ron"));
     assert!(ron.contains("error_norm: Max"), "{ron}");
+
+    // And --rkc-error-norm population-rms the adaptive-rkc1 rungs.
+    let acc = tmp.path().join("acc_population");
+    let o = accuracy_smoke(
+        &acc,
+        &[
+            "--until-time",
+            "0.3",
+            "--band-seeds",
+            "2",
+            "--methods",
+            "adaptive-rkc1",
+            "--rkc1-tolerance",
+            "1e-2",
+            "--rkc-error-norm",
+            "population-rms",
+        ],
+    );
+    assert_success(&o, "accuracy with --rkc-error-norm population-rms");
+    let (method, dir) = single_ladder_run(&acc);
+    assert_eq!(method, "adaptive-rkc1-population-rms");
+    assert!(
+        dir.starts_with("adaptive-rkc1-population-rms_tol1e-2_seed"),
+        "{dir}"
+    );
+    let ron = read(&acc.join("runs").join(&dir).join("run.ron"));
+    assert!(ron.contains("stepper: AdaptiveRkc1("), "{ron}");
+    assert!(ron.contains("error_norm: PopulationRms"), "{ron}");
 }
 
 #[test]
