@@ -178,6 +178,36 @@ impl PairBatch {
         self.len = p + 1;
     }
 
+    /// Add the pairs `rods[first[t]]` and `rods[second[t]]` in order (as
+    /// many [`Self::push`]es), fetching ahead the rod `ahead(t)` names
+    /// ([`prefetch`](crate::neighbours::prefetch)), if any; the batch must
+    /// have room for them. The length is set once, after the loop: in the
+    /// loop it stays in a register.
+    #[inline]
+    pub fn push_run(
+        &mut self,
+        rods: &[Rod],
+        first: &[u32],
+        second: &[u32],
+        ahead: impl Fn(usize) -> Option<u32>,
+    ) {
+        let p0 = self.len;
+        let n = second.len();
+        assert!(first.len() == n && n <= BATCH - p0);
+        for t in 0..n {
+            if let Some(m) = ahead(t) {
+                crate::neighbours::prefetch(&rods[m as usize]);
+            }
+            let (i, j) = (first[t], second[t]);
+            let p = p0 + t;
+            self.first[p] = i;
+            self.second[p] = j;
+            self.a.set(p, &rods[i as usize]);
+            self.b.set(p, &rods[j as usize]);
+        }
+        self.len = p0 + n;
+    }
+
     /// Number of pairs in the batch.
     #[inline]
     pub fn len(&self) -> usize {

@@ -14,7 +14,7 @@
 //! through [`crate::contact_batch`] 64 at a time, which computes
 //! [`contact`] in the vector registers with the same result to the bit.
 
-use crate::contact_batch::PairBatch;
+use crate::contact_batch::{BATCH as BATCH_PAIRS, PairBatch};
 use crate::geometry::closest_points_segments;
 use crate::neighbours::{NeighbourGrid, PREFETCH_MIN_CELLS, Rod, prefetch};
 use crate::parallel::{PASS_CHUNK, Team};
@@ -373,6 +373,8 @@ pub enum Partners<'a> {
         start: &'a [u32],
         /// Partner indices.
         partners: &'a [u32],
+        /// Each pair's first rod: `k` for the pairs `start[k]..start[k + 1]`.
+        first: &'a [u32],
     },
 }
 
@@ -389,9 +391,9 @@ impl<'a> Partners<'a> {
                 let count = grid.near_pairs(k, k + 1, near);
                 &near[..count]
             }
-            Partners::List { start, partners } => {
-                &partners[start[k] as usize..start[k + 1] as usize]
-            }
+            Partners::List {
+                start, partners, ..
+            } => &partners[start[k] as usize..start[k + 1] as usize],
         }
     }
 }
@@ -436,18 +438,31 @@ fn chunk_contacts(
     BATCH.with_borrow_mut(|batch| {
         batch.clear();
         match partners {
-            // The list's partners are known ahead: in a large colony the
-            // rod [`AHEAD_PAIRS`] pairs on is fetched while these are copied.
-            Partners::List { start, partners } if ahead => {
-                for k in base..end {
-                    for j in start[k] as usize..start[k + 1] as usize {
-                        if let Some(&m) = partners.get(j + AHEAD_PAIRS) {
-                            prefetch(&rods[m as usize]);
-                        }
-                        batch.push(rods, k as u32, partners[j]);
-                        if batch.is_full() {
-                            sink.add_full(batch, rods, law);
-                        }
+            // The chunk's listed pairs in one flat loop, a batch's room at
+            // a time, each with its first rod from the list's `first`: a
+            // loop per rod (about three pairs) ended at a mispredicted
+            // branch for nearly every rod. The partners are known ahead: in
+            // a large colony the rod [`AHEAD_PAIRS`] pairs on is fetched
+            // while these are copied.
+            Partners::List {
+                start,
+                partners,
+                first,
+            } => {
+                let (lo, hi) = (start[base] as usize, start[end] as usize);
+                let (first, second) = (&first[lo..hi], &partners[lo..hi]);
+                let mut j = 0;
+                while j < second.len() {
+                    let take = (BATCH_PAIRS - batch.len()).min(second.len() - j);
+                    let fetch = |t: usize| {
+                        ahead
+                            .then(|| partners.get(lo + j + t + AHEAD_PAIRS).copied())
+                            .flatten()
+                    };
+                    batch.push_run(rods, &first[j..j + take], &second[j..j + take], fetch);
+                    j += take;
+                    if batch.is_full() {
+                        sink.add_full(batch, rods, law);
                     }
                 }
             }

@@ -71,6 +71,9 @@ pub struct NeighbourList {
     reference: Reference,
     start: Vec<u32>,
     partners: Vec<u32>,
+    /// Each pair's first rod (the rod whose segment of `partners` holds
+    /// it), so the force kernel runs over the pairs in one flat loop.
+    first: Vec<u32>,
     rods: Vec<Rod>,
     /// Changes of the pairs (or of the whole list) so far.
     version: u64,
@@ -162,6 +165,7 @@ impl NeighbourList {
             reference: Reference::default(),
             start: Vec::new(),
             partners: Vec::new(),
+            first: Vec::new(),
             rods: Vec::new(),
             version: 0,
             scattered: false,
@@ -344,6 +348,7 @@ impl NeighbourList {
             }
         }
         self.start.push(self.partners.len() as u32);
+        self.first = firsts(&self.start);
         self.source.clone_from(&grid.source);
         self.rank = crate::mechanics::ranks_of(&self.source);
         self.scattered = scattered(&self.source);
@@ -586,8 +591,9 @@ impl NeighbourList {
         // all of them, that rod takes its own after its old ones, and so
         // on down to the first. Rods before the first keep their segments
         // where they are.
-        let (start, partners) = (&mut self.start, &mut self.partners);
+        let (start, partners, first) = (&mut self.start, &mut self.partners, &mut self.first);
         partners.resize(end + extra.len(), 0);
+        first.resize(end + extra.len(), 0);
         // `e` new pairs are not placed yet: those of rods up to `extra[e - 1].0`.
         let mut e = extra.len();
         // The block is rods `g + 1..hi`, whose segments were `from..to`.
@@ -601,6 +607,7 @@ impl NeighbourList {
                 .count();
             let from = start[g + 1] as usize;
             partners.copy_within(from..to, from + e);
+            first.copy_within(from..to, from + e);
             for s in &mut start[g + 1..hi] {
                 *s += e as u32;
             }
@@ -608,6 +615,7 @@ impl NeighbourList {
             for (slot, &(_, m)) in partners[at..from + e].iter_mut().zip(&extra[e - count..e]) {
                 *slot = m;
             }
+            first[at..from + e].fill(g as u32);
             e -= count;
             (hi, to) = (g + 1, from);
         }
@@ -908,6 +916,7 @@ impl NeighbourList {
         Partners::List {
             start: &self.start,
             partners: &self.partners,
+            first: &self.first,
         }
     }
 
@@ -1029,6 +1038,16 @@ fn axis_move(now: (glam::DVec2, f64, f64), reference: (glam::DVec2, f64, f64), w
 fn distance_to_axis(rod: &Rod, p: glam::DVec2) -> f64 {
     let s = (p - rod.c).dot(rod.u).clamp(-rod.h, rod.h);
     (p - (rod.c + s * rod.u)).length()
+}
+
+/// Each pair's first rod for CSR offsets `start`: rod `k` for the
+/// pairs `start[k]..start[k + 1]`.
+fn firsts(start: &[u32]) -> Vec<u32> {
+    let mut first = vec![0; start.last().map_or(0, |&e| e as usize)];
+    for (k, w) in start.windows(2).enumerate() {
+        first[w[0] as usize..w[1] as usize].fill(k as u32);
+    }
+    first
 }
 
 /// Whether the list's order (`source`: the packed index of each rod) reads
@@ -1677,6 +1696,7 @@ mod tests {
                 list.partners.extend(seg);
                 list.start.push(list.partners.len() as u32);
             }
+            list.first = firsts(&list.start);
             segments.resize(n, Vec::new());
             let mut extra = Vec::new();
             for (k, seg) in segments.iter().enumerate() {
@@ -1696,6 +1716,7 @@ mod tests {
                 assert_eq!(got, &seg[..], "round {round}, rod {k}");
             }
             assert_eq!(list.start[n] as usize, list.partners.len());
+            assert_eq!(list.first, firsts(&list.start), "round {round}");
         }
     }
 
