@@ -1559,6 +1559,17 @@ fn single_ladder_run(acc: &Path) -> (String, String) {
     (rows[0][1].clone(), dirs[0].clone())
 }
 
+/// A short comparison (to t = 0.3, two band seeds) of the one rung that
+/// `rung` (flags naming the method, its tolerance and any norm) gives:
+/// its method name in `accuracy.csv` and its run folder's name.
+fn one_rung_comparison(acc: &Path, rung: &[&str]) -> (String, String) {
+    let mut flags = vec!["--until-time", "0.3", "--band-seeds", "2"];
+    flags.extend_from_slice(rung);
+    let o = accuracy_smoke(acc, &flags);
+    assert_success(&o, &format!("accuracy {rung:?}"));
+    single_ladder_run(acc)
+}
+
 #[test]
 fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
     let tmp = tempfile::tempdir().unwrap();
@@ -1600,13 +1611,9 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
     // In a comparison, --rkc-error-norm max runs the adaptive-rkc rungs with
     // it, under their own name.
     let acc = tmp.path().join("acc");
-    let o = accuracy_smoke(
+    let (method, dir) = one_rung_comparison(
         &acc,
         &[
-            "--until-time",
-            "0.3",
-            "--band-seeds",
-            "2",
             "--methods",
             "adaptive-rkc",
             "--rkc-tolerance",
@@ -1615,8 +1622,6 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
             "max",
         ],
     );
-    assert_success(&o, "accuracy with --rkc-error-norm max");
-    let (method, dir) = single_ladder_run(&acc);
     assert_eq!(method, "adaptive-rkc-max");
     assert!(dir.starts_with("adaptive-rkc-max_tol1e-2_seed"), "{dir}");
     let ron = read(&acc.join("runs").join(&dir).join("run.ron"));
@@ -1624,13 +1629,9 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
 
     // And --rkc-error-norm population-rms the adaptive-rkc1 rungs.
     let acc = tmp.path().join("acc_population");
-    let o = accuracy_smoke(
+    let (method, dir) = one_rung_comparison(
         &acc,
         &[
-            "--until-time",
-            "0.3",
-            "--band-seeds",
-            "2",
             "--methods",
             "adaptive-rkc1",
             "--rkc1-tolerance",
@@ -1639,8 +1640,6 @@ fn error_norm_sets_adaptive_rkc_norm_and_refuses_other_steppers() {
             "population-rms",
         ],
     );
-    assert_success(&o, "accuracy with --rkc-error-norm population-rms");
-    let (method, dir) = single_ladder_run(&acc);
     assert_eq!(method, "adaptive-rkc1-population-rms");
     assert!(
         dir.starts_with("adaptive-rkc1-population-rms_tol1e-2_seed"),
@@ -1701,21 +1700,10 @@ fn adaptive_rkc1_runs_from_the_command_line_a_file_and_a_comparison() {
 
     // In a comparison, under its own name.
     let acc = tmp.path().join("acc");
-    let o = accuracy_smoke(
+    let (method, dir) = one_rung_comparison(
         &acc,
-        &[
-            "--until-time",
-            "0.3",
-            "--band-seeds",
-            "2",
-            "--methods",
-            "adaptive-rkc1",
-            "--rkc1-tolerance",
-            "1e-2",
-        ],
+        &["--methods", "adaptive-rkc1", "--rkc1-tolerance", "1e-2"],
     );
-    assert_success(&o, "accuracy with adaptive-rkc1");
-    let (method, dir) = single_ladder_run(&acc);
     assert_eq!(method, "adaptive-rkc1");
     assert!(dir.starts_with("adaptive-rkc1_tol1e-2_seed"), "{dir}");
 }
