@@ -627,7 +627,7 @@ impl NeighbourList {
     /// own segment; those before it list it in theirs, which lie before
     /// its own, so each mother's value is looked for there, a block of
     /// pairs at a time in vector lanes (on `pool`'s threads), and the rod of
-    /// each hit found from the segments' starts. `None` if a rod is a
+    /// each hit is the hit pair's first rod. `None` if a rod is a
     /// mother twice.
     fn partners_of_few(&self, mothers: &[u32], pool: Option<&Team>) -> Option<Vec<Vec<u32>>> {
         const BLOCK: usize = 4096;
@@ -660,7 +660,7 @@ impl NeighbourList {
                     hits
                 });
                 let mut near: Vec<u32> = (hits.into_iter().flatten())
-                    .map(|j| (start.partition_point(|&s| s as usize <= j) - 1) as u32)
+                    .map(|j| self.first[j])
                     .collect();
                 near.extend_from_slice(&partners[before..start[r as usize + 1] as usize]);
                 near
