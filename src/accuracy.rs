@@ -63,9 +63,9 @@ pub struct Rung {
 /// error bounded) in a ladder, its tables and its run folders.
 pub const ADAPTIVE_RKC_MAX: &str = "adaptive-rkc-max";
 
-/// The adaptive methods whose error norm a ladder can set, and the suffix
-/// of each norm but the default (rms) in a rung's method name: a rung
-/// `adaptive-rkc1-population-rms` runs adaptive-rkc1 with
+/// The adaptive methods whose error norm a ladder can set. A rung named
+/// with a norm's suffix ([`normed_method`]), such as
+/// `adaptive-rkc1-population-rms`, runs adaptive-rkc1 with
 /// [`ErrorNorm::PopulationRms`](crate::integrate::ErrorNorm::PopulationRms),
 /// under that name in the tables, charts and run folders.
 pub const NORMED_METHODS: [&str; 2] = ["adaptive-rkc", "adaptive-rkc1"];
