@@ -1645,9 +1645,9 @@ mod tests {
     use bevy_ecs::entity::Entity;
     use rand::{RngExt, SeedableRng};
 
-    /// A step's move is its outline's: a turn moves a rod by the turn times
-    /// its axis half-length `(l − d)/2`, so a disk (`l = d`) that spins does
-    /// not move, and a centre's move counts in full.
+    /// The largest population's root mean square, over the populations
+    /// that have cells; a small population's errors are not diluted by a
+    /// large one's.
     #[test]
     fn the_population_norm_is_the_largest_populations_root_mean_square() {
         // Population 0: errors 3 and 4 (rms 3.536); population 2: one
@@ -1666,6 +1666,9 @@ mod tests {
         assert_eq!(super::population_rms(&[], &[]), 0.0);
     }
 
+    /// A step's move is its outline's: a turn moves a rod by the turn times
+    /// its axis half-length `(l − d)/2`, so a disk (`l = d`) that spins does
+    /// not move, and a centre's move counts in full.
     #[test]
     fn a_step_moves_a_rod_as_far_as_its_outline_moves() {
         let (width, friction, dt) = (1.0, 1.0, 0.01);
