@@ -70,22 +70,14 @@ pub const ADAPTIVE_RKC_MAX: &str = "adaptive-rkc-max";
 /// under that name in the tables, charts and run folders.
 pub const NORMED_METHODS: [&str; 2] = ["adaptive-rkc", "adaptive-rkc1"];
 
-/// The suffix of `norm` in a rung's method name (`None` for rms, which
-/// keeps the method's own name).
-pub fn norm_suffix(norm: crate::integrate::ErrorNorm) -> Option<&'static str> {
-    use crate::integrate::ErrorNorm;
-    match norm {
-        ErrorNorm::Rms => None,
-        ErrorNorm::Max => Some("max"),
-        ErrorNorm::PopulationRms => Some("population-rms"),
-    }
-}
-
-/// The method name of a rung that runs `method` with `norm`.
+/// The method name of a rung that runs `method` with `norm`: the method's
+/// own name for the default (rms), else the method and the norm's name
+/// ([`ErrorNorm::name`](crate::integrate::ErrorNorm::name)).
 pub fn normed_method(method: &str, norm: crate::integrate::ErrorNorm) -> String {
-    match norm_suffix(norm) {
-        Some(suffix) => format!("{method}-{suffix}"),
-        None => method.to_string(),
+    if norm == crate::integrate::ErrorNorm::default() {
+        method.to_string()
+    } else {
+        format!("{method}-{}", norm.name())
     }
 }
 
@@ -94,7 +86,10 @@ impl Rung {
     fn stepper(&self) -> (String, Option<crate::integrate::ErrorNorm>) {
         use crate::integrate::ErrorNorm;
         for method in NORMED_METHODS {
-            for norm in [ErrorNorm::Max, ErrorNorm::PopulationRms] {
+            for norm in ErrorNorm::ALL
+                .into_iter()
+                .filter(|&n| n != ErrorNorm::default())
+            {
                 if self.method == normed_method(method, norm) {
                     return (method.into(), Some(norm));
                 }

@@ -1272,6 +1272,33 @@ pub enum ErrorNorm {
     PopulationRms,
 }
 
+impl ErrorNorm {
+    /// Every norm, the default first.
+    pub const ALL: [ErrorNorm; 3] = [ErrorNorm::Rms, ErrorNorm::Max, ErrorNorm::PopulationRms];
+
+    /// Their names ([`Self::name`]), in that order.
+    pub const NAMES: [&'static str; 3] = [
+        ErrorNorm::Rms.name(),
+        ErrorNorm::Max.name(),
+        ErrorNorm::PopulationRms.name(),
+    ];
+
+    /// The norm's name on the command line (`--error-norm`) and in a
+    /// comparison's rung names.
+    pub const fn name(self) -> &'static str {
+        match self {
+            ErrorNorm::Rms => "rms",
+            ErrorNorm::Max => "max",
+            ErrorNorm::PopulationRms => "population-rms",
+        }
+    }
+
+    /// The norm named `name` ([`Self::name`]), if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|n| n.name() == name)
+    }
+}
+
 /// [`ErrorNorm::PopulationRms`] of the cells' `errors`, `pop` their
 /// populations.
 fn population_rms(errors: &[f64], pop: &[u16]) -> f64 {
@@ -1644,6 +1671,17 @@ mod tests {
     use crate::mechanics::ContactLaw;
     use bevy_ecs::entity::Entity;
     use rand::{RngExt, SeedableRng};
+
+    /// Every norm is found by its name, and the names are distinct.
+    #[test]
+    fn every_error_norm_is_found_by_its_name() {
+        for norm in ErrorNorm::ALL {
+            assert_eq!(ErrorNorm::from_name(norm.name()), Some(norm));
+        }
+        assert_eq!(ErrorNorm::NAMES, ErrorNorm::ALL.map(ErrorNorm::name));
+        assert_eq!(ErrorNorm::ALL[0], ErrorNorm::default());
+        assert_eq!(ErrorNorm::from_name("l2"), None);
+    }
 
     /// The largest population's root mean square, over the populations
     /// that have cells; a small population's errors are not diluted by a

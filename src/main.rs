@@ -65,7 +65,7 @@ struct Cli {
     /// over the cells, the default), max (the largest: every cell's error
     /// is bounded) or population-rms (each population's root mean square,
     /// the largest: a small population counts as much as a large one).
-    #[arg(long, value_name = "NORM", value_parser = ["rms", "max", "population-rms"])]
+    #[arg(long, value_name = "NORM", value_parser = colony::integrate::ErrorNorm::NAMES)]
     error_norm: Option<String>,
     /// Print nothing but errors.
     #[arg(long, short, global = true)]
@@ -214,7 +214,7 @@ enum Command {
         /// (see --error-norm); with max or population-rms the rungs are named
         /// with it (adaptive-rkc-max, adaptive-rkc1-population-rms) in the
         /// tables, charts and run folders.
-        #[arg(long, value_name = "NORM", default_value = "rms", value_parser = ["rms", "max", "population-rms"])]
+        #[arg(long, value_name = "NORM", default_value = "rms", value_parser = colony::integrate::ErrorNorm::NAMES)]
         rkc_error_norm: String,
         /// Force-kernel threads of each run [default: all cores].
         #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=1024))]
@@ -972,13 +972,10 @@ fn plot(
     Ok(ExitCode::SUCCESS)
 }
 
-/// `rms`, `max` or `population-rms` (clap has checked it is one of them).
+/// The norm named `name` (clap has checked it is one of
+/// [`colony::integrate::ErrorNorm::name`]'s).
 fn parse_norm(name: &str) -> colony::integrate::ErrorNorm {
-    match name {
-        "max" => colony::integrate::ErrorNorm::Max,
-        "population-rms" => colony::integrate::ErrorNorm::PopulationRms,
-        _ => colony::integrate::ErrorNorm::Rms,
-    }
+    colony::integrate::ErrorNorm::from_name(name).unwrap_or_default()
 }
 
 fn execute(cli: &Cli) -> Result<ExitCode, RunError> {
