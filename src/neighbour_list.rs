@@ -876,7 +876,7 @@ impl NeighbourList {
     /// in, and `out` holds the forces this list evaluated just before
     /// (with the same law, at the same cells but the mothers), bring `out`
     /// to the new state by evaluating again only the part of the colony
-    /// the divisions touched ([`ContactForces::patch`]): the same bits as
+    /// the divisions touched (`ContactForces::patch`): the same bits as
     /// [`Self::evaluate`]. Returns false, with `out` unchanged, when the
     /// update did anything else; then evaluate.
     pub fn patch_forces(

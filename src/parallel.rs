@@ -56,7 +56,7 @@ struct Shared {
 /// A fixed team of worker threads that run one pass at a time with the
 /// calling thread.
 ///
-/// Between passes the workers spin for a while ([`SPIN`]) instead of
+/// Between passes the workers spin for a while (2 ms) instead of
 /// sleeping, so handing a pass over costs about a microsecond instead of a
 /// thread wake-up. bevy_tasks' `TaskPool::scope` cost 20–45 µs per pass on
 /// the 2-vCPU machine, and two halves of 34 µs of work took 105 µs in it
@@ -261,7 +261,7 @@ fn work(shared: &Shared, me: usize) {
 /// last pass are still in its core's cache), taking items one at a time
 /// from the front. A thread that finishes its range takes items from the
 /// backs of the others' (all but the last, which is left to a thread
-/// that has started on its range: see [`Range::take`]), so a thread that
+/// that has started on its range: see `Range::take`), so a thread that
 /// the machine descheduled holds up at most two items. Each item's result
 /// is its own, so any reduction the caller does over them is the same for
 /// one thread or many.
