@@ -56,7 +56,7 @@ struct Shared {
 /// A fixed team of worker threads that run one pass at a time with the
 /// calling thread.
 ///
-/// Between passes the workers spin for a while (2 ms) instead of
+/// Between passes the workers spin for a while (`SPIN`) instead of
 /// sleeping, so handing a pass over costs about a microsecond instead of a
 /// thread wake-up. bevy_tasks' `TaskPool::scope` cost 20–45 µs per pass on
 /// the 2-vCPU machine, and two halves of 34 µs of work took 105 µs in it
