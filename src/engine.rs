@@ -12,7 +12,7 @@
 
 use crate::components::{GrowthRate, Length, Orientation, Population, Position};
 use crate::growth::{SimClock, SimFailure, divide_cells};
-use crate::integrate::{ActiveStepper, Dynamics};
+use crate::integrate::{ActiveStepper, Dynamics, MethodKind};
 use crate::mechanics::pool_for;
 use crate::mechanics::{ContactForces, ContactLaw};
 use crate::neighbour_list::NeighbourList;
@@ -844,42 +844,43 @@ pub fn integrate_cells(
     };
     // Loud failure: the state of a step that broke a limit is not written
     // back, so every file keeps finite, sane values.
-    let remedy = |what: String| {
-        if stepper.0.is_implicit() {
-            return format!(
-                "the step broke the guard: {what} in step {} ({} at dt = {}). Backward Euler is stable at any step; the guard limits how far one step may move a cell. Remedy: a smaller dt, a larger guard limit, or adaptive-backward-euler (which retries such a step smaller)",
-                clock.step + 1,
-                stepper.0.name(),
-                report.dt
-            );
-        }
-        format!(
-            "the run is unstable: {what} in step {} ({} at dt = {}). Remedy: a smaller stepper dt (forward Euler is stable below about 2 / (1.5 F0 √(d h) / (ζ l)) for overlap h and length l; the paper uses 0.005)",
-            clock.step + 1,
+    let remedy = |what: String, non_finite: bool| {
+        guard_failure(
+            stepper.0.kind(),
             stepper.0.name(),
-            report.dt
+            &what,
+            non_finite,
+            clock.step + 1,
+            report.dt,
         )
     };
     if !report.checked_finite
         && let Some(i) = first_non_finite(&state, workers.pool.as_ref())
     {
-        failure.0 = Some(remedy(format!(
-            "cell {i}'s position, angle or length became non-finite"
-        )));
+        failure.0 = Some(remedy(
+            format!("cell {i}'s position, angle or length became non-finite"),
+            true,
+        ));
         return;
     }
     if forces.max_overlap > guard.0.max_overlap {
-        failure.0 = Some(remedy(format!(
-            "two cells overlap by {:.3} d, more than guard.max_overlap = {} d",
-            forces.max_overlap, guard.0.max_overlap
-        )));
+        failure.0 = Some(remedy(
+            format!(
+                "two cells overlap by {:.3} d, more than guard.max_overlap = {} d",
+                forces.max_overlap, guard.0.max_overlap
+            ),
+            false,
+        ));
         return;
     }
     if report.max_move > guard.0.max_displacement {
-        failure.0 = Some(remedy(format!(
-            "a cell moved {:.3} d in one step, more than guard.max_displacement = {} d",
-            report.max_move, guard.0.max_displacement
-        )));
+        failure.0 = Some(remedy(
+            format!(
+                "a cell moved {:.3} d in one step, more than guard.max_displacement = {} d",
+                report.max_move, guard.0.max_displacement
+            ),
+            false,
+        ));
         return;
     }
     write_back(&mut cells, &state, workers.pool.as_ref());
@@ -899,6 +900,84 @@ pub fn integrate_cells(
     times.limits.count(report.limit);
     counts.count(report.limit);
     times.integrate += start.elapsed();
+}
+
+/// The run's error for a step of method `name` (of `kind`), step number
+/// `step` of length `dt`, that broke the guard: `what` happened, and
+/// `non_finite` says whether the state left the finite range. Only an
+/// explicit method's step is called unstable (forward Euler's and Heun's
+/// whenever they break the guard, RKC's and an adaptive method's when the
+/// state became non-finite); the remedy is the method's.
+pub fn guard_failure(
+    kind: MethodKind,
+    name: &str,
+    what: &str,
+    non_finite: bool,
+    step: u64,
+    dt: f64,
+) -> String {
+    const GUARD: &str =
+        "the guard limits how far one step may move a cell and how deep two cells may overlap";
+    let adaptive = matches!(kind, MethodKind::Adaptive) || name.starts_with("adaptive-");
+    let (headline, why, remedy) = match kind {
+        MethodKind::FixedExplicit => {
+            let who = if name == "heun" {
+                "Heun, like forward Euler, is"
+            } else {
+                "forward Euler is"
+            };
+            (
+                "the run is unstable",
+                String::new(),
+                format!(
+                    "a smaller stepper dt ({who} stable below about 2 / (1.5 F0 √(d h) / (ζ l)) for overlap h and length l; the paper uses 0.005), or an adaptive stepper such as adaptive-rkc1, which shortens such a step"
+                ),
+            )
+        }
+        MethodKind::FixedStages if non_finite => (
+            "the run is unstable",
+            "RKC's stages did not cover the step's stiffness. ".to_string(),
+            "a smaller dt, or adaptive-rkc (which retries such a step smaller)".to_string(),
+        ),
+        MethodKind::FixedStages => (
+            "the step broke the guard",
+            format!(
+                "RKC takes as many stages as the step's stiffness needs, so the step is stable; {GUARD}. "
+            ),
+            "a smaller dt, a larger guard limit, or adaptive-rkc (which retries such a step smaller)"
+                .to_string(),
+        ),
+        MethodKind::Adaptive if non_finite => (
+            "the run is unstable",
+            "The error control accepted a step that left the finite range. ".to_string(),
+            "a smaller tolerance".to_string(),
+        ),
+        MethodKind::Adaptive => (
+            "the step broke the guard",
+            format!("The error control accepted the step; {GUARD}. "),
+            "a smaller tolerance or a larger guard limit".to_string(),
+        ),
+        MethodKind::Implicit if non_finite => (
+            "the step failed",
+            "The implicit solve left the finite range. ".to_string(),
+            if adaptive {
+                "a smaller tolerance".to_string()
+            } else {
+                "a smaller dt, or adaptive-backward-euler (which retries such a step smaller)"
+                    .to_string()
+            },
+        ),
+        MethodKind::Implicit => (
+            "the step broke the guard",
+            format!("Backward Euler is stable at any step; {GUARD}. "),
+            if adaptive {
+                "a smaller tolerance or a larger guard limit".to_string()
+            } else {
+                "a smaller dt, a larger guard limit, or adaptive-backward-euler (which retries such a step smaller)".to_string()
+            },
+        ),
+    };
+    format!("{headline}: {what} in step {step} ({name} at dt = {dt}). {why}Remedy: {remedy}")
 }
 
 /// Time the division stage (wraps [`divide_cells`]'s cost into [`StageTimes`]).
@@ -1079,5 +1158,82 @@ impl Plugin for SimulationPlugin {
                     .chain()
                     .in_set(ObserveSystems::Begin),
             );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_broken_guard_is_called_unstable_only_for_explicit_steps_past_their_limit() {
+        let msg = |kind, name, non_finite| {
+            guard_failure(kind, name, "a cell moved 1 d", non_finite, 7, 0.5)
+        };
+        for (kind, name, non_finite, unstable, remedy) in [
+            (
+                MethodKind::FixedExplicit,
+                "euler",
+                false,
+                true,
+                "forward Euler is stable",
+            ),
+            (
+                MethodKind::FixedExplicit,
+                "heun",
+                false,
+                true,
+                "Heun, like forward Euler",
+            ),
+            (MethodKind::FixedStages, "rkc", false, false, "adaptive-rkc"),
+            (MethodKind::FixedStages, "rkc", true, true, "adaptive-rkc"),
+            (
+                MethodKind::Adaptive,
+                "adaptive-rkc1",
+                false,
+                false,
+                "a smaller tolerance or a larger guard limit",
+            ),
+            (
+                MethodKind::Adaptive,
+                "adaptive-heun",
+                true,
+                true,
+                "a smaller tolerance",
+            ),
+            (
+                MethodKind::Implicit,
+                "backward-euler",
+                false,
+                false,
+                "adaptive-backward-euler",
+            ),
+            (
+                MethodKind::Implicit,
+                "adaptive-backward-euler",
+                false,
+                false,
+                "a smaller tolerance or a larger guard limit",
+            ),
+            (
+                MethodKind::Implicit,
+                "backward-euler",
+                true,
+                false,
+                "a smaller dt",
+            ),
+        ] {
+            let m = msg(kind, name, non_finite);
+            assert_eq!(m.contains("unstable"), unstable, "{m}");
+            assert!(m.contains(remedy), "{m}");
+            assert!(m.contains("a cell moved 1 d in step 7"), "{m}");
+            assert!(m.contains(&format!("({name} at dt = 0.5)")), "{m}");
+            // Only the fixed explicit steps are pointed at Euler's bound.
+            assert_eq!(
+                m.contains("stable below"),
+                kind == MethodKind::FixedExplicit,
+                "{m}"
+            );
+        }
     }
 }

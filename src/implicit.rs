@@ -40,7 +40,9 @@
 //! divides at the step's end as of its exact division time
 //! ([`crate::growth::as_of_division`]).
 
-use crate::integrate::{Dynamics, StepError, StepLimit, StepReport, Stepper, motion, outline_move};
+use crate::integrate::{
+    Dynamics, MethodKind, StepError, StepLimit, StepReport, Stepper, motion, outline_move,
+};
 use crate::mechanics::{ContactLaw, contact};
 use crate::neighbours::{CellState, Rod};
 use glam::DVec2;
@@ -640,8 +642,8 @@ impl Stepper for BackwardEuler {
         false
     }
 
-    fn is_implicit(&self) -> bool {
-        true
+    fn kind(&self) -> MethodKind {
+        MethodKind::Implicit
     }
 
     fn step(

@@ -271,6 +271,25 @@ impl StepLimit {
     }
 }
 
+/// How a method chooses its steps, as far as a step that broke the run's
+/// guard is concerned ([`Stepper::kind`]): whether such a step is a sign of
+/// instability, and what to change.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MethodKind {
+    /// An explicit method at a fixed step (forward Euler, Heun): stable
+    /// only below a step set by the stiffest contact, so a step that breaks
+    /// the guard is most likely past it.
+    FixedExplicit,
+    /// Fixed-step RKC: as many stages as the step's stiffness needs, so
+    /// the step stays stable and the guard caught a long move.
+    FixedStages,
+    /// An adaptive explicit method: its error control accepted the step.
+    Adaptive,
+    /// An implicit method (stable at any step), with or without error
+    /// control.
+    Implicit,
+}
+
 /// A time-stepping method. Implementations advance `state` in place.
 pub trait Stepper: Send + Sync + 'static {
     /// Name as used in scenario files and on the command line.
@@ -287,10 +306,11 @@ pub trait Stepper: Send + Sync + 'static {
     fn lands_on_divisions(&self) -> bool {
         true
     }
-    /// Whether the method is implicit (stable at any step): a step that
-    /// breaks the guard is then not a sign of instability.
-    fn is_implicit(&self) -> bool {
-        false
+    /// What a step that broke the run's guard says about the method, for
+    /// the run's error message: by default, that of an explicit method
+    /// with a fixed step (past its stability limit).
+    fn kind(&self) -> MethodKind {
+        MethodKind::FixedExplicit
     }
     /// Advance `state` by one step of at most `max_dt`.
     fn step(
@@ -559,6 +579,10 @@ impl AdaptiveHeun {
 impl Stepper for AdaptiveHeun {
     fn name(&self) -> &'static str {
         "adaptive-heun"
+    }
+
+    fn kind(&self) -> MethodKind {
+        MethodKind::Adaptive
     }
 
     fn lands_on_events(&self) -> bool {
@@ -1051,6 +1075,10 @@ impl Stepper for Rkc {
         "rkc"
     }
 
+    fn kind(&self) -> MethodKind {
+        MethodKind::FixedStages
+    }
+
     fn step(
         &mut self,
         state: &mut CellState,
@@ -1479,6 +1507,10 @@ impl Stepper for AdaptiveRkc {
             RkcOrder::First => "adaptive-rkc1",
             RkcOrder::Second => "adaptive-rkc",
         }
+    }
+
+    fn kind(&self) -> MethodKind {
+        MethodKind::Adaptive
     }
 
     fn lands_on_events(&self) -> bool {

@@ -875,6 +875,23 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
         err.contains("guard") && err.contains("stable at any step") && !err.contains("unstable"),
         "{err}"
     );
+    // Fixed-step RKC under the same guard: its stages keep the step
+    // stable, so it too is reported as the guard's limit, with its own
+    // remedy (not forward Euler's stability bound).
+    let o = run_smoke_with(
+        "guard: (max_displacement: 0.05)",
+        &tight,
+        &["--stepper", "rkc", "--dt", "2", "--force"],
+    );
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(3), "stderr:\n{err}");
+    assert!(
+        err.contains("broke the guard")
+            && err.contains("adaptive-rkc")
+            && !err.contains("unstable")
+            && !err.contains("forward Euler"),
+        "{err}"
+    );
     // The adaptive method, started at the same step, shrinks it and completes.
     let out = dir.path().join("adaptive");
     let o = run_smoke(
