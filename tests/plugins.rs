@@ -218,7 +218,7 @@ fn every_shipped_scenario_builds_and_steps() {
 /// `--stepper euler` gives back the paper's own method at the authors' step
 /// (what the file's comment and README promise).
 #[test]
-fn the_droplet_steps_with_adaptive_rkc1_and_euler_is_one_flag_away() {
+fn the_droplet_and_the_tracer_ring_step_with_adaptive_rkc1_and_euler_is_one_flag_away() {
     use colony::run::Overrides;
     use colony::scenario::StepperSpec;
     let s = load(&scenario_file("droplet.ron"));
@@ -260,10 +260,36 @@ fn the_droplet_steps_with_adaptive_rkc1_and_euler_is_one_flag_away() {
         (looser.name(), looser.tolerance()),
         ("adaptive-rkc1", Some(3e-2))
     );
+    // The tracer ring steps with adaptive-rkc1 too, at 1e-4 and with the
+    // error norm per population (README, "adaptive-rkc1 in the other
+    // scenarios"); `--stepper euler` gives back the paper's method there
+    // as well.
+    let ring = load(&scenario_file("tracer_ring.ron"));
+    assert!(
+        matches!(
+            ring.settings.stepper,
+            StepperSpec::AdaptiveRkc1 { tolerance, dt, error_norm, .. }
+                if tolerance == 1e-4
+                    && dt == 0.005
+                    && error_norm == colony::integrate::ErrorNorm::PopulationRms
+        ),
+        "{:?}",
+        ring.settings.stepper
+    );
+    let mut paper_ring = load(&scenario_file("tracer_ring.ron"));
+    Overrides {
+        stepper: Some("euler".into()),
+        ..Overrides::default()
+    }
+    .apply(&mut paper_ring)
+    .unwrap();
+    assert_eq!(
+        paper_ring.settings.stepper,
+        StepperSpec::Euler { dt: 0.005 }
+    );
     // Every other scenario file of the paper's figures names no stepper:
     // the paper's Euler.
     for file in [
-        "tracer_ring.ron",
         "annulus.ron",
         "annulus_inverted.ron",
         "equal_elongation.ron",
