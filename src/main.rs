@@ -317,7 +317,7 @@ enum Command {
     },
     /// Draw the time-series plots of a run from its observables.csv, against
     /// t/T: N (log axis), periphery fractions, radial order, heterozygosity,
-    /// nematic order, each when its columns exist.
+    /// nematic order, tracer depth, each when its columns exist.
     Plot {
         /// The run's output folder.
         dir: PathBuf,

@@ -1,6 +1,7 @@
 //! Time-series plots of a run from its `observables.csv`, against t/T:
 //! the colony size N (log axis), periphery fractions, radial order,
-//! heterozygosity and nematic order — each plot drawn when its columns exist.
+//! heterozygosity, nematic order and the tracers' depth — each plot drawn
+//! when its columns exist.
 //! A column with empty fields (a measurement taken only at some frames) is
 //! drawn through the frames that have a value, with a marker on each.
 //! Built with [`crate::chart`].
@@ -66,12 +67,15 @@ struct PlotSpec {
     scale: Scale,
     y_range: Option<(f64, f64)>,
     columns: Vec<String>,
+    /// The legend name of the column named `prefix` itself.
+    whole: &'static str,
 }
 
 /// The plots for the columns of `table`: N(t) (`n_cells`, `n_<pop>`), the
 /// periphery fractions (`periphery_fraction…`), radial order
 /// (`radial_order`, `radial_order_<pop>`), heterozygosity
-/// (`heterozygosity…`) and nematic order (`nematic_order…`).
+/// (`heterozygosity…`), nematic order (`nematic_order…`) and the passive
+/// cells' depth inside the boundary (`tracer_depth`).
 fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
     let has_data = |n: &String| {
         table
@@ -100,6 +104,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
             scale: Scale::Log,
             y_range: None,
             columns: counts,
+            whole: "all cells",
         },
         PlotSpec {
             stem: "periphery",
@@ -109,6 +114,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
             scale: Scale::Linear,
             y_range: Some((0.0, 1.0)),
             columns: with_prefix("periphery_fraction"),
+            whole: "all cells",
         },
         PlotSpec {
             stem: "radial_order",
@@ -118,6 +124,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
             scale: Scale::Linear,
             y_range: None,
             columns: with_prefix("radial_order"),
+            whole: "all cells",
         },
         PlotSpec {
             stem: "heterozygosity",
@@ -127,6 +134,7 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
             scale: Scale::Linear,
             y_range: None,
             columns: with_prefix("heterozygosity"),
+            whole: "all cells",
         },
         PlotSpec {
             stem: "nematic_order",
@@ -136,6 +144,17 @@ fn plot_specs(table: &Table, populations: &[String]) -> Vec<PlotSpec> {
             scale: Scale::Linear,
             y_range: Some((0.0, 1.0)),
             columns: with_prefix("nematic_order"),
+            whole: "all cells",
+        },
+        PlotSpec {
+            stem: "tracer_depth",
+            prefix: "tracer_depth",
+            title: "Tracer depth",
+            y_label: "mean depth of the passive cells inside the boundary (d)",
+            scale: Scale::Linear,
+            y_range: None,
+            columns: with_prefix("tracer_depth"),
+            whole: "passive cells",
         },
     ]
 }
@@ -163,13 +182,13 @@ fn styled(series: Series, column: &str, run: Option<&RunInfo>) -> Series {
     series.with_color(Rgba::rgb(0x20, 0x20, 0x20))
 }
 
-/// The legend name of `column` in a plot of `prefix…` columns: "all cells"
-/// for the colony-wide column, the population for `prefix_<pop>`, the
-/// population and periphery width for `prefix_<pop>_w<W>`, the rest of the
-/// name otherwise (`balanced`).
-fn legend_name(column: &str, prefix: &str, populations: &[String]) -> String {
+/// The legend name of `column` in a plot of `prefix…` columns: `whole`
+/// for the column `prefix` itself (and `n_cells`), the population for
+/// `prefix_<pop>`, the population and periphery width for
+/// `prefix_<pop>_w<W>`, the rest of the name otherwise (`balanced`).
+fn legend_name(column: &str, prefix: &str, whole: &str, populations: &[String]) -> String {
     if column == prefix || column == "n_cells" {
-        return "all cells".into();
+        return whole.into();
     }
     let rest = column
         .strip_prefix(prefix)
@@ -236,7 +255,7 @@ pub fn plot_run(
                 .filter(|(x, y)| x.is_finite() && y.is_finite())
                 .collect();
             let sparse = pts.len() < all;
-            let name = legend_name(c, spec.prefix, &populations);
+            let name = legend_name(c, spec.prefix, spec.whole, &populations);
             let mut series = styled(Series::line(name, pts), c, run.as_ref());
             if sparse {
                 series = series.with_marker(Marker::Circle);

@@ -517,3 +517,49 @@ fn measured_columns_colour_pictures_and_fill_every_plot() {
     let shapes = series.children().filter(|n| n.is_element()).count();
     assert_eq!(shapes, 1 + snaps.len(), "a line and a marker per snapshot");
 }
+
+#[test]
+fn a_tracer_run_plots_the_tracers_depth() {
+    // The tracer ring for a few coarse steps: its `tracer_depth` column
+    // gets a plot of its own, its one curve named for the passive cells.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ring");
+    let scenario = Path::new(ROOT).join("scenarios/tracer_ring.ron");
+    let o = colony(&[
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--stepper",
+        "euler",
+        "--dt",
+        "0.02",
+        "--until-time",
+        "0.2",
+        "-q",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let o = colony(&["plot", out.to_str().unwrap(), "--format", "svg", "-q"]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let svg = std::fs::read_to_string(out.join("plots/tracer_depth.svg")).unwrap();
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let texts: Vec<&str> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text())
+        .collect();
+    assert!(texts.contains(&"Tracer depth"), "{texts:?}");
+    let legend = doc
+        .descendants()
+        .find(|n| n.attribute("id") == Some("legend"))
+        .unwrap();
+    let names: Vec<&str> = legend
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text())
+        .collect();
+    assert_eq!(names, ["passive cells"]);
+    // The radial order plot names the tracers' population beside the rest.
+    let svg = std::fs::read_to_string(out.join("plots/radial_order.svg")).unwrap();
+    assert!(svg.contains(">P<"), "no curve for the tracers:\n{svg}");
+}
