@@ -230,14 +230,18 @@ fn the_droplet_and_the_tracer_ring_step_with_adaptive_rkc1_and_euler_is_one_flag
         "{:?}",
         s.settings.stepper
     );
-    let mut paper = load(&scenario_file("droplet.ron"));
-    Overrides {
-        stepper: Some("euler".into()),
-        ..Overrides::default()
-    }
-    .apply(&mut paper)
-    .unwrap();
-    assert_eq!(paper.settings.stepper, StepperSpec::Euler { dt: 0.005 });
+    // `--stepper euler` on a file.
+    let paper = |file: &str| {
+        let mut s = load(&scenario_file(file));
+        Overrides {
+            stepper: Some("euler".into()),
+            ..Overrides::default()
+        }
+        .apply(&mut s)
+        .unwrap();
+        s.settings.stepper
+    };
+    assert_eq!(paper("droplet.ron"), StepperSpec::Euler { dt: 0.005 });
     // Another adaptive method takes its own default tolerance, not the
     // file's 1e-2 (which is adaptive-rkc1's); a tolerance alone keeps the
     // file's method.
@@ -276,17 +280,7 @@ fn the_droplet_and_the_tracer_ring_step_with_adaptive_rkc1_and_euler_is_one_flag
         "{:?}",
         ring.settings.stepper
     );
-    let mut paper_ring = load(&scenario_file("tracer_ring.ron"));
-    Overrides {
-        stepper: Some("euler".into()),
-        ..Overrides::default()
-    }
-    .apply(&mut paper_ring)
-    .unwrap();
-    assert_eq!(
-        paper_ring.settings.stepper,
-        StepperSpec::Euler { dt: 0.005 }
-    );
+    assert_eq!(paper("tracer_ring.ron"), StepperSpec::Euler { dt: 0.005 });
     // Every other scenario file of the paper's figures names no stepper:
     // the paper's Euler.
     for file in [
