@@ -457,6 +457,21 @@ fn an_error_against_cost_chart_has_its_series_band_and_legend() {
     assert_eq!((img.0, img.1), (900, 560));
 }
 
+/// The series names in the legend of the plot SVG at `path`.
+fn legend_names(path: &Path) -> Vec<String> {
+    let svg = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let doc = roxmltree::Document::parse(&svg).unwrap();
+    let legend = doc
+        .descendants()
+        .find(|n| n.attribute("id") == Some("legend"))
+        .unwrap();
+    legend
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .filter_map(|n| n.text().map(str::to_string))
+        .collect()
+}
+
 #[test]
 fn measured_columns_colour_pictures_and_fill_every_plot() {
     let tmp = tempfile::tempdir().unwrap();
@@ -487,20 +502,7 @@ fn measured_columns_colour_pictures_and_fill_every_plot() {
             assert_eq!(png_size(&png), (200, 200));
         }
     }
-    let texts = |stem: &str| -> Vec<String> {
-        let svg = std::fs::read_to_string(out.join(format!("plots/{stem}.svg")))
-            .unwrap_or_else(|e| panic!("plots/{stem}.svg: {e}"));
-        let doc = roxmltree::Document::parse(&svg).unwrap();
-        let legend = doc
-            .descendants()
-            .find(|n| n.attribute("id") == Some("legend"))
-            .unwrap();
-        legend
-            .descendants()
-            .filter(|n| n.has_tag_name("text"))
-            .filter_map(|n| n.text().map(str::to_string))
-            .collect()
-    };
+    let texts = |stem: &str| legend_names(&out.join(format!("plots/{stem}.svg")));
     assert_eq!(
         texts("periphery"),
         ["A", "B", "A, w_p = 2 d", "B, w_p = 2 d"]
@@ -541,24 +543,10 @@ fn a_tracer_run_plots_the_tracers_depth() {
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     let o = colony(&["plot", out.to_str().unwrap(), "--format", "svg", "-q"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
-    let svg = std::fs::read_to_string(out.join("plots/tracer_depth.svg")).unwrap();
-    let doc = roxmltree::Document::parse(&svg).unwrap();
-    let texts: Vec<&str> = doc
-        .descendants()
-        .filter(|n| n.has_tag_name("text"))
-        .filter_map(|n| n.text())
-        .collect();
-    assert!(texts.contains(&"Tracer depth"), "{texts:?}");
-    let legend = doc
-        .descendants()
-        .find(|n| n.attribute("id") == Some("legend"))
-        .unwrap();
-    let names: Vec<&str> = legend
-        .descendants()
-        .filter(|n| n.has_tag_name("text"))
-        .filter_map(|n| n.text())
-        .collect();
-    assert_eq!(names, ["passive cells"]);
+    let plot = out.join("plots/tracer_depth.svg");
+    let svg = std::fs::read_to_string(&plot).unwrap();
+    assert!(svg.contains(">Tracer depth<"), "no title:\n{svg}");
+    assert_eq!(legend_names(&plot), ["passive cells"]);
     // The radial order plot names the tracers' population beside the rest.
     let svg = std::fs::read_to_string(out.join("plots/radial_order.svg")).unwrap();
     assert!(svg.contains(">P<"), "no curve for the tracers:\n{svg}");
