@@ -424,7 +424,7 @@ pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, Run
             progress.finish();
             let clock = *world.resource::<SimClock>();
             return Err(RunError::Simulation(format!(
-                "the simulation stopped at step {} (t/T = {:.6}): {e}; output up to this step is in {}",
+                "the simulation stopped after step {} (t/T = {:.6}): {e}; output up to that step is in {}",
                 clock.step,
                 clock.t / t_unit,
                 opts.out.display()
