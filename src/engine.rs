@@ -918,7 +918,6 @@ pub fn guard_failure(
 ) -> String {
     const GUARD: &str =
         "the guard limits how far one step may move a cell and how deep two cells may overlap";
-    let adaptive = matches!(kind, MethodKind::Adaptive) || name.starts_with("adaptive-");
     let (headline, why, remedy) = match kind {
         MethodKind::FixedExplicit => {
             let who = if name == "heun" {
@@ -957,7 +956,7 @@ pub fn guard_failure(
             format!("The error control accepted the step; {GUARD}. "),
             "a smaller tolerance or a larger guard limit".to_string(),
         ),
-        MethodKind::Implicit if non_finite => (
+        MethodKind::Implicit { adaptive } if non_finite => (
             "the step failed",
             "The implicit solve left the finite range. ".to_string(),
             if adaptive {
@@ -967,7 +966,7 @@ pub fn guard_failure(
                     .to_string()
             },
         ),
-        MethodKind::Implicit => (
+        MethodKind::Implicit { adaptive } => (
             "the step broke the guard",
             format!("Backward Euler is stable at any step; {GUARD}. "),
             if adaptive {
@@ -1202,25 +1201,32 @@ mod tests {
                 "a smaller tolerance",
             ),
             (
-                MethodKind::Implicit,
+                MethodKind::Implicit { adaptive: false },
                 "backward-euler",
                 false,
                 false,
                 "adaptive-backward-euler",
             ),
             (
-                MethodKind::Implicit,
+                MethodKind::Implicit { adaptive: true },
                 "adaptive-backward-euler",
                 false,
                 false,
                 "a smaller tolerance or a larger guard limit",
             ),
             (
-                MethodKind::Implicit,
+                MethodKind::Implicit { adaptive: false },
                 "backward-euler",
                 true,
                 false,
                 "a smaller dt",
+            ),
+            (
+                MethodKind::Implicit { adaptive: true },
+                "adaptive-backward-euler",
+                true,
+                false,
+                "Remedy: a smaller tolerance",
             ),
         ] {
             let m = msg(kind, name, non_finite);

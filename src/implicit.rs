@@ -643,7 +643,9 @@ impl Stepper for BackwardEuler {
     }
 
     fn kind(&self) -> MethodKind {
-        MethodKind::Implicit
+        MethodKind::Implicit {
+            adaptive: self.tolerance.is_some(),
+        }
     }
 
     fn step(

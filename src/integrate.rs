@@ -285,9 +285,12 @@ pub enum MethodKind {
     FixedStages,
     /// An adaptive explicit method: its error control accepted the step.
     Adaptive,
-    /// An implicit method (stable at any step), with or without error
-    /// control.
-    Implicit,
+    /// An implicit method (stable at any step), with error control
+    /// (`adaptive`) or at a fixed step.
+    Implicit {
+        /// Whether the method controls its error and retries steps.
+        adaptive: bool,
+    },
 }
 
 /// A time-stepping method. Implementations advance `state` in place.
