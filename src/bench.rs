@@ -336,6 +336,8 @@ pub fn time_steps(
     );
     let mut s = load(&text)?;
     let mut app = build_app(&mut s, threads)?;
+    // As in a run.
+    crate::engine::defer_write_back(&mut app);
     let world = app.world_mut();
     world.resource_mut::<crate::order::CellOrder>().spatial = spatial;
     // Warm up (first run builds the schedule and sizes the buffers; with

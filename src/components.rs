@@ -11,6 +11,13 @@
 //! values changed since the step before wrote them
 //! ([`crate::engine::WrittenBack`]). A write that bypasses change detection
 //! (`bypass_change_detection`) is not seen.
+//!
+//! A run may leave a step's write-back to the next reader
+//! ([`crate::engine::WriteBackPolicy`]); it does so only while no system
+//! but the engine's is in the step schedule, so such a system always sees
+//! current components. Code that steps a world after
+//! [`crate::engine::defer_write_back`] and then reads or writes the
+//! components runs [`crate::engine::sync_cells`] first.
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;

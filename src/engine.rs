@@ -295,6 +295,137 @@ pub(crate) fn pack_tables<'a>(cells: &'a PackQuery) -> Vec<PackTable<'a>> {
 #[derive(Resource, Clone, Copy, Debug, Default)]
 pub struct WrittenBack(pub Option<Tick>);
 
+/// Whether a step writes the stepped cells back to their components at
+/// once, or leaves them in the packed state until something reads the
+/// components. Off by default: a world driven step by step through
+/// [`SimStep`] has current components after every step. A run and the
+/// benchmark turn it on with [`defer_write_back`] when the step schedule
+/// holds the engine's systems only; then a step writes nothing to the
+/// components, for up to [`MAX_DEFERRED_STEPS`] steps in a row, and
+/// while they are behind, a step's packing reads nothing from them. They
+/// are brought up to date ([`sync_cells`]) before
+/// every output frame (the first system of [`Observe`]), before a
+/// division (the division stage), and before the cells are put in the
+/// list's order ([`crate::order`]); code that drives the world itself
+/// runs [`sync_cells`] before it reads or writes a cell between steps (a
+/// write made while they are behind is not seen). The packed state and
+/// its arithmetic are the same either way, so a run's output is the same
+/// bytes.
+#[derive(Resource, Clone, Copy, Debug, Default)]
+pub struct WriteBackPolicy {
+    /// Steps may leave the write-back to the next reader.
+    pub defer: bool,
+    /// The components are behind the packed state now.
+    pub behind: bool,
+    /// Steps whose write-back waited, so far.
+    pub deferred: u64,
+    /// Steps since the last write-back (at most [`MAX_DEFERRED_STEPS`]).
+    since: u32,
+    /// While the components are behind: no cell reaches its division
+    /// length before this time (`sync_for_divisions`).
+    due_after: f64,
+    /// The clock after the step the components were last written back
+    /// after.
+    written_at: SimClock,
+}
+
+/// Most steps in a row whose write-back waits: when a step fails, the
+/// run ends with the cells as the last written-back step left them, so
+/// this bounds the steps its output may lack.
+pub const MAX_DEFERRED_STEPS: u32 = 16;
+
+/// The number of systems [`SimulationPlugin`] puts in [`SimStep`], recorded
+/// when it builds, for [`defer_write_back`].
+#[derive(Resource, Clone, Copy, Debug)]
+struct EngineStepSystems(usize);
+
+/// Let steps leave the write-back to the next reader
+/// ([`WriteBackPolicy`]) if the step schedule holds only the engine's own
+/// systems; returns whether it does. A system added to [`SimStep`] (a
+/// plugin's that moves cells between steps, say) may read or write the
+/// components at any step, so with one the write-back stays immediate.
+/// Call it once the app is built, before the first step.
+pub fn defer_write_back(app: &mut App) -> bool {
+    let engine = app.world().get_resource::<EngineStepSystems>().map(|e| e.0);
+    let now = app.get_schedule(SimStep).map(Schedule::systems_len);
+    let alone = engine.is_some() && engine == now;
+    app.world_mut().resource_mut::<WriteBackPolicy>().defer = alone;
+    alone
+}
+
+/// Bring the cells' positions, angles and lengths up to the packed state
+/// when a step left them behind ([`WriteBackPolicy`]); otherwise nothing.
+/// Call it (`world.run_system_cached(sync_cells)`) before reading the
+/// components of a world stepped with the write-back deferred.
+pub fn sync_cells(
+    mut cells: WriteBackQuery,
+    state: Res<CellState>,
+    (workers, clock, failure): (Res<Workers>, Res<SimClock>, Res<SimFailure>),
+    (mut policy, mut written): (ResMut<WriteBackPolicy>, ResMut<WrittenBack>),
+    tick: SystemChangeTick,
+) {
+    // A failed step's state is never written back ([`fail`]).
+    if !policy.behind || failure.0.is_some() {
+        return;
+    }
+    write_back(&mut cells, &state, workers.pool.as_ref());
+    written.0 = Some(tick.this_run());
+    policy.behind = false;
+    policy.since = 0;
+    policy.due_after = f64::NEG_INFINITY;
+    policy.written_at = *clock;
+}
+
+/// [`sync_cells`] when a cell is due to divide: [`divide_cells`] reads the
+/// components. Growth only lengthens a cell, so when none is due in the
+/// packed state, none is due and the components may stay behind (and
+/// [`divide_cells`] has nothing to do). Lengths grow at constant rates, so
+/// a scan that finds none due also finds how long none can be
+/// ([`WriteBackPolicy`]'s `due_after`), and the steps until then scan
+/// nothing. (A cell without a growth rate, 0 here, never divides; one
+/// with a rate of 0 or less and due would have divided at the last
+/// write-back.)
+fn sync_for_divisions(
+    cells: WriteBackQuery,
+    state: Res<CellState>,
+    (workers, clock, failure): (Res<Workers>, Res<SimClock>, Res<SimFailure>),
+    populations: Res<crate::params::Populations>,
+    (mut policy, written): (ResMut<WriteBackPolicy>, ResMut<WrittenBack>),
+    tick: SystemChangeTick,
+) {
+    if !policy.behind || failure.0.is_some() || clock.t < policy.due_after {
+        return;
+    }
+    let n = state.len();
+    let starts = (0..n).step_by(PASS_CHUNK);
+    // The least time until a cell reaches its division length, short by a
+    // margin (a billionth of the length) far above the rounding of the
+    // lengths' sums over the steps it covers.
+    let slack = map_items(pool_for(workers.pool.as_ref(), n), starts, |lo| {
+        let mut slack = f64::INFINITY;
+        for i in lo..(lo + PASS_CHUNK).min(n) {
+            let rate = state.rate[i];
+            if rate > 0.0 {
+                let due = populations.get(state.pop[i]).division_length * (1.0 - 1e-9);
+                slack = slack.min((due - state.len[i]) / rate);
+            }
+        }
+        slack
+    });
+    let slack = slack.into_iter().fold(f64::INFINITY, f64::min);
+    if slack > 0.0 {
+        policy.due_after = clock.t + slack;
+    } else {
+        sync_cells(
+            cells,
+            state,
+            (workers, clock, failure),
+            (policy, written),
+            tick,
+        );
+    }
+}
+
 /// `tables` (in ECS query order) in the packed order: those without a growth rate (passive
 /// cells) first, then the growing ones, each group in ECS query order.
 /// Daughters are spawned at the end of their mother's table, so with one
@@ -679,15 +810,22 @@ pub fn rebuild_neighbour_grid(
         ResMut<crate::neighbour_list::NewDivisions>,
     ),
     (physics, workers, law): (Res<Physics>, Res<Workers>, Res<Law>),
-    mut times: ResMut<StageTimes>,
-    mut failure: ResMut<SimFailure>,
-    (mut count, mut carry, written): (ResMut<CellCount>, ResMut<CarriedForces>, Res<WrittenBack>),
+    (mut times, mut failure): (ResMut<StageTimes>, ResMut<SimFailure>),
+    (mut count, mut carry): (ResMut<CellCount>, ResMut<CarriedForces>),
+    (written, policy): (Res<WrittenBack>, Res<WriteBackPolicy>),
 ) {
     let start = Instant::now();
     let carried = std::mem::take(&mut carry.carried);
     let old = state.len();
     let pool = workers.pool.as_ref();
-    let changed = pack_cells(&cells, &mut state, pool, carried, written.0);
+    let changed = if policy.behind {
+        // The last step left the components behind, and nothing but the
+        // engine's systems ran since ([`WriteBackPolicy`]): no cell changed
+        // or came, and the packed state is the cells'.
+        carried.then(Vec::new)
+    } else {
+        pack_cells(&cells, &mut state, pool, carried, written.0)
+    };
     count.0 = state.len();
     let same_law = carry.law == Some(law.0);
     // The list evaluated the carried forces at these very cells, so it is
@@ -803,7 +941,11 @@ pub fn integrate_cells(
         ResMut<CarriedForces>,
         ResMut<StepCounts>,
     ),
-    (mut written, tick): (ResMut<WrittenBack>, SystemChangeTick),
+    (mut written, mut policy, tick): (
+        ResMut<WrittenBack>,
+        ResMut<WriteBackPolicy>,
+        SystemChangeTick,
+    ),
 ) {
     let guard = guard.map_or_else(StepGuard::default, |g| *g);
     let reused = std::mem::take(&mut carry.reused);
@@ -838,7 +980,7 @@ pub fn integrate_cells(
     let report = match result {
         Ok(r) => r,
         Err(e) => {
-            failure.0 = Some(e.message);
+            fail(&mut failure, &mut clock, &policy, e.message);
             return;
         }
     };
@@ -854,45 +996,62 @@ pub fn integrate_cells(
             report.dt,
         )
     };
-    if !report.checked_finite
+    let broken = if !report.checked_finite
         && let Some(i) = first_non_finite(&state, workers.pool.as_ref())
     {
-        failure.0 = Some(remedy(
+        Some(remedy(
             format!("cell {i}'s position, angle or length became non-finite"),
             true,
-        ));
-        return;
-    }
-    if forces.max_overlap > guard.0.max_overlap {
-        failure.0 = Some(remedy(
+        ))
+    } else if forces.max_overlap > guard.0.max_overlap {
+        Some(remedy(
             format!(
                 "two cells overlap by {:.3} d, more than guard.max_overlap = {} d",
                 forces.max_overlap, guard.0.max_overlap
             ),
             false,
-        ));
-        return;
-    }
-    if report.max_move > guard.0.max_displacement {
-        failure.0 = Some(remedy(
+        ))
+    } else if report.max_move > guard.0.max_displacement {
+        Some(remedy(
             format!(
                 "a cell moved {:.3} d in one step, more than guard.max_displacement = {} d",
                 report.max_move, guard.0.max_displacement
             ),
             false,
-        ));
+        ))
+    } else {
+        None
+    };
+    if let Some(message) = broken {
+        fail(&mut failure, &mut clock, &policy, message);
         return;
     }
-    write_back(&mut cells, &state, workers.pool.as_ref());
-    // Every cell's three ticks are this run's now (`write_back` and the
-    // `Mut`s of its fallback both mark them so).
-    written.0 = Some(tick.this_run());
+    if policy.defer && policy.since < MAX_DEFERRED_STEPS {
+        // The next reader brings the components up ([`WriteBackPolicy`]);
+        // until then the packing reads nothing from them, and they are
+        // what the last write-back left (or, for the cells changed by its
+        // step's divisions, the division), a whole state of the colony.
+        policy.behind = true;
+        policy.since += 1;
+        policy.deferred += 1;
+    } else {
+        write_back(&mut cells, &state, workers.pool.as_ref());
+        // Every cell's three ticks are this run's now (`write_back` and the
+        // `Mut`s of its fallback both mark them so).
+        written.0 = Some(tick.this_run());
+        policy.behind = false;
+        policy.since = 0;
+        policy.due_after = f64::NEG_INFINITY;
+    }
     if report.forces_at_end {
         std::mem::swap(&mut *forces, &mut carry.spare);
         carry.carried = true;
         carry.law = Some(law.0);
     }
     clock.advance(report.dt);
+    if !policy.behind {
+        policy.written_at = *clock;
+    }
     times.steps += 1;
     times.cell_steps += state.len() as u64;
     times.evaluations += report.evaluations as u64;
@@ -900,6 +1059,23 @@ pub fn integrate_cells(
     times.limits.count(report.limit);
     counts.count(report.limit);
     times.integrate += start.elapsed();
+}
+
+/// Stop the run with `message`. When the cells' components are behind the
+/// packed state ([`WriteBackPolicy`]), the run ends at the step they were
+/// last written back after: the clock goes back to it, so the last frame
+/// and the run's message name the step the files hold.
+fn fail(failure: &mut SimFailure, clock: &mut SimClock, policy: &WriteBackPolicy, message: String) {
+    let mut message = message;
+    if policy.behind {
+        let (kept, last) = (policy.written_at.step, clock.step);
+        message += &format!(
+            " (steps {} to {last} were not written back to the cells; the output ends with step {kept})",
+            kept + 1
+        );
+        *clock = policy.written_at;
+    }
+    failure.0 = Some(message);
 }
 
 /// The run's error for a step of method `name` (of `kind`), step number
@@ -1097,6 +1273,7 @@ impl Plugin for SimulationPlugin {
             .insert_resource(Workers::new(self.threads))
             .init_resource::<CellState>()
             .init_resource::<WrittenBack>()
+            .init_resource::<WriteBackPolicy>()
             .init_resource::<NeighbourList>()
             .init_resource::<crate::neighbour_list::NewDivisions>()
             .init_resource::<ContactForces>()
@@ -1143,7 +1320,12 @@ impl Plugin for SimulationPlugin {
                         .in_set(SimulationSystems::RebuildNeighbours),
                     apply_contact_forces.in_set(SimulationSystems::ContactForces),
                     integrate_cells.in_set(SimulationSystems::Integrate),
-                    (start_divide_timer, divide_cells, stop_divide_timer)
+                    (
+                        start_divide_timer,
+                        sync_for_divisions,
+                        divide_cells,
+                        stop_divide_timer,
+                    )
                         .chain()
                         .in_set(SimulationSystems::Divide),
                     (run_observers, end_step)
@@ -1153,10 +1335,16 @@ impl Plugin for SimulationPlugin {
             )
             .add_systems(
                 Observe,
-                (pack_frame_cells, crate::measure::clear_frame_outputs)
+                (
+                    sync_cells,
+                    pack_frame_cells,
+                    crate::measure::clear_frame_outputs,
+                )
                     .chain()
                     .in_set(ObserveSystems::Begin),
             );
+        let engine = app.get_schedule(SimStep).map_or(0, Schedule::systems_len);
+        app.insert_resource(EngineStepSystems(engine));
     }
 }
 

@@ -237,9 +237,12 @@ pub fn divide_cells(
     mut divisions: ResMut<crate::neighbour_list::NewDivisions>,
     workers: Res<crate::engine::Workers>,
     packed: Res<crate::neighbours::CellState>,
+    policy: Res<crate::engine::WriteBackPolicy>,
 ) {
     // A failed step did not advance the cells; nothing divides in it.
-    if failure.0.is_some() {
+    // Components left behind the packed state mean that no cell is due
+    // (the division stage writes them back first when one is).
+    if failure.0.is_some() || policy.behind {
         return;
     }
     // Most steps divide no cell, and the rest a few: find them from the

@@ -34,7 +34,7 @@
 //! The decision depends on the cells only, so a run is still the same on
 //! any number of threads.
 
-use crate::engine::{PackQuery, StageTimes, Workers, pack_cells};
+use crate::engine::{PackQuery, StageTimes, Workers, WriteBackPolicy, pack_cells, sync_cells};
 use crate::growth::SimFailure;
 use crate::integrate::ActiveStepper;
 use crate::neighbour_list::NeighbourList;
@@ -153,6 +153,13 @@ pub fn reorder_cells(world: &mut World, pack: &mut SystemState<PackQuery<'static
     }
     let old = state.entity.clone();
     let moves = plan_moves(&tables, list.rank());
+    // The moves re-read every cell from its components below: bring them
+    // up to the packed state first.
+    if world.resource::<WriteBackPolicy>().behind {
+        world
+            .run_system_cached(sync_cells)
+            .expect("the write-back system runs");
+    }
     for &i in &moves {
         let mut cell = world.entity_mut(old[i as usize]);
         cell.insert(Ordered);

@@ -372,6 +372,8 @@ fn check_plugins_do_not_overlap(
 /// Run `scenario` (already loaded, resolved and validated) to its stop condition.
 pub fn run(scenario: &mut Scenario, opts: &RunOptions) -> Result<RunSummary, RunError> {
     let mut app = build_app(scenario, opts.threads)?;
+    // Nothing but the engine steps the cells here.
+    crate::engine::defer_write_back(&mut app);
     prepare_output_dir(&opts.out, opts.force)?;
     let provenance = format!(
         "// The fully resolved scenario of this run: `colony --scenario run.ron` repeats it.\n// colony {} (commit {})\n",

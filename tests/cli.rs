@@ -838,6 +838,21 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
         obs.lines().count() >= 3,
         "header, frame 0 and the last frame:\n{obs}"
     );
+    // The last frame is the step the message says the run stopped after:
+    // steps whose write-back waited are named, and not in the output.
+    let kept: u64 = (err.split("stopped after step ").nth(1))
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no step in: {err}"));
+    let last_step = obs.lines().last().unwrap().split(',').nth(1).unwrap();
+    assert_eq!(last_step, kept.to_string(), "{err}\n{obs}");
+    // (Here steps 2 to 4 divided no cell and wrote no frame.)
+    assert!(
+        err.contains(&format!(
+            "were not written back to the cells; the output ends with step {kept})"
+        )),
+        "{err}"
+    );
     for f in ["observables.csv", "lineage.csv", "timing.csv"] {
         assert_all_finite(&out.join(f));
     }

@@ -2,6 +2,7 @@
 //! a free-growing colony grows at the rate the division rule implies, and
 //! the live neighbour list misses no contact as cells divide.
 
+use bevy_app::App;
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
 use colony::components::{CellId, GrowthRate, Position};
@@ -828,4 +829,129 @@ fn the_packed_state_is_the_cells_though_a_step_reads_only_those_changed_since_it
         let reorders = world.resource::<colony::order::CellOrder>().reorders;
         assert!(cells < 1024 || reorders > 0, "{stepper}: no reorder");
     }
+}
+
+/// A step that leaves the write-back to the next reader
+/// ([`colony::engine::WriteBackPolicy`], as a run does) steps the same
+/// bits as one that writes every step back, through divisions, output
+/// frames, reorders of the tables and two threads: the cells as read after
+/// [`colony::engine::sync_cells`], each frame's record, the packed state
+/// and the clock.
+#[test]
+fn a_deferred_write_back_changes_no_bit() {
+    for (stepper, division_time) in [
+        ("Euler(dt: 0.005)", 60),
+        ("AdaptiveRkc1(tolerance: 0.01)", 300),
+    ] {
+        deferred_and_immediate_write_back_agree(stepper, division_time);
+    }
+    // A system of another's in the step schedule may read or write the
+    // cells at any step: with one, every step writes back.
+    let mut s = scenario(include_str!("../scenarios/smoke.ron"));
+    let mut app = build_app(&mut s, 1).unwrap();
+    app.add_systems(
+        SimStep,
+        (|q: Query<&Position>| assert!(q.iter().count() > 0))
+            .after(colony::engine::SimulationSystems::RebuildNeighbours)
+            .before(colony::engine::SimulationSystems::ContactForces),
+    );
+    assert!(!colony::engine::defer_write_back(&mut app));
+    let world = app.world_mut();
+    for _ in 0..20 {
+        world.run_schedule(SimStep);
+    }
+    let policy = world.resource::<colony::engine::WriteBackPolicy>();
+    assert!(!policy.defer && !policy.behind && policy.deferred == 0);
+}
+
+fn deferred_and_immediate_write_back_agree(stepper: &str, division_time: u32) {
+    use colony::engine::{WriteBackPolicy, defer_write_back, sync_cells};
+    let text = format!(
+        r#"(
+        seed: 5,
+        populations: [(name: "A", aspect_ratio: 2), (name: "B", aspect_ratio: 6)],
+        physics: (division_time: {division_time}),
+        stepper: {stepper},
+        stop: (cells: 1400),
+        output: (frame_interval: 0.25, snapshot_interval: None),
+        plugins: [droplet(counts: {{"A": 40, "B": 40}})],
+    )"#
+    );
+    let mut apps: Vec<App> = [false, true]
+        .map(|defer| {
+            let mut app = build_app(&mut scenario(&text), 2).unwrap();
+            assert!(defer_write_back(&mut app), "the engine's systems alone");
+            if !defer {
+                app.world_mut().resource_mut::<WriteBackPolicy>().defer = false;
+            }
+            app
+        })
+        .into();
+    let frame = |world: &World| {
+        let info = *world.resource::<colony::engine::FrameInfo>();
+        let record = &world.resource::<colony::output::FrameRecord>().columns;
+        format!("{info:?} {record:?}")
+    };
+    let mut steps = 0;
+    let mut checks = 0;
+    while apps[0].world().resource::<colony::engine::CellCount>().0 < 1400 {
+        let mut seen = Vec::new();
+        for app in &mut apps {
+            let world = app.world_mut();
+            world.run_schedule(SimStep);
+            if let Some(e) = &world.resource::<colony::growth::SimFailure>().0 {
+                panic!("{stepper}: simulation failure: {e}");
+            }
+            seen.push(frame(world));
+        }
+        assert_eq!(
+            seen[0], seen[1],
+            "{stepper}, step {steps}: the frames differ"
+        );
+        steps += 1;
+        if steps % 313 == 0 {
+            let ends: Vec<_> = (apps.iter_mut())
+                .map(|app| {
+                    let world = app.world_mut();
+                    world.run_system_cached(sync_cells).unwrap();
+                    let clock = *world.resource::<colony::growth::SimClock>();
+                    (cells_by_id(world), clock)
+                })
+                .collect();
+            assert!(
+                ends[0] == ends[1],
+                "{stepper}, step {steps}: the cells differ"
+            );
+            checks += 1;
+        }
+    }
+    let policies: Vec<WriteBackPolicy> = (apps.iter())
+        .map(|app| *app.world().resource::<WriteBackPolicy>())
+        .collect();
+    assert_eq!(policies[0].deferred, 0);
+    assert!(
+        policies[1].deferred > steps / 2,
+        "{stepper}: {} of {steps} steps deferred",
+        policies[1].deferred
+    );
+    let reorders: Vec<u64> = (apps.iter())
+        .map(|app| app.world().resource::<colony::order::CellOrder>().reorders)
+        .collect();
+    assert!(
+        reorders[0] > 0 && reorders[0] == reorders[1],
+        "{stepper}: {reorders:?}"
+    );
+    let packed: Vec<_> = (apps.iter())
+        .map(|app| {
+            let s = app.world().resource::<colony::neighbours::CellState>();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let pos: Vec<[u64; 2]> = s.pos.iter().map(|p| [p.x, p.y].map(f64::to_bits)).collect();
+            (s.entity.clone(), pos, bits(&s.theta), bits(&s.len))
+        })
+        .collect();
+    assert!(
+        packed[0] == packed[1],
+        "{stepper}: the packed states differ"
+    );
+    assert!(checks > 3, "{stepper}: {checks} checks in {steps} steps");
 }
