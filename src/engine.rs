@@ -382,11 +382,13 @@ pub fn sync_cells(
 /// [`divide_cells`] has nothing to do). Lengths grow at constant rates, so
 /// a scan that finds none due also finds how long none can be
 /// ([`WriteBackPolicy`]'s `due_after`), and the steps until then scan
-/// nothing. (A cell without a growth rate, 0 here, never divides; one
-/// with a rate of 0 or less and due would have divided at the last
-/// write-back.)
+/// nothing. The cells without a growth rate, first in the packed order,
+/// never divide.
 fn sync_for_divisions(
-    cells: WriteBackQuery,
+    (cells, growing): (
+        WriteBackQuery,
+        Query<(), With<crate::components::GrowthRate>>,
+    ),
     state: Res<CellState>,
     (workers, clock, failure): (Res<Workers>, Res<SimClock>, Res<SimFailure>),
     populations: Res<crate::params::Populations>,
@@ -397,17 +399,21 @@ fn sync_for_divisions(
         return;
     }
     let n = state.len();
-    let starts = (0..n).step_by(PASS_CHUNK);
+    let first = n.saturating_sub(growing.iter().len());
+    let starts = (first..n).step_by(PASS_CHUNK);
     // The least time until a cell reaches its division length, short by a
     // margin (a billionth of the length) far above the rounding of the
-    // lengths' sums over the steps it covers.
+    // lengths' sums over the steps it covers; 0 for a cell due now (at any
+    // rate), infinite for one that does not grow.
     let slack = map_items(pool_for(workers.pool.as_ref(), n), starts, |lo| {
         let mut slack = f64::INFINITY;
         for i in lo..(lo + PASS_CHUNK).min(n) {
-            let rate = state.rate[i];
-            if rate > 0.0 {
-                let due = populations.get(state.pop[i]).division_length * (1.0 - 1e-9);
-                slack = slack.min((due - state.len[i]) / rate);
+            let (len, rate) = (state.len[i], state.rate[i]);
+            let due = populations.get(state.pop[i]).division_length * (1.0 - 1e-9);
+            if len >= due {
+                slack = 0.0;
+            } else if rate > 0.0 {
+                slack = slack.min((due - len) / rate);
             }
         }
         slack

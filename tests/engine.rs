@@ -955,3 +955,45 @@ fn deferred_and_immediate_write_back_agree(stepper: &str, division_time: u32) {
     );
     assert!(checks > 3, "{stepper}: {checks} checks in {steps} steps");
 }
+
+/// A growing cell due to divide with a growth rate of 0 (a cell from a
+/// file, or a library's) divides at the first step with the write-back
+/// deferred, as without: the division stage's scan of the packed state
+/// does not count only on growth.
+#[test]
+fn a_due_cell_that_does_not_grow_divides_at_once_with_the_write_back_deferred() {
+    use colony::components::Length;
+    use colony::engine::{WriteBackPolicy, defer_write_back, sync_cells};
+    let ends: Vec<_> = [false, true]
+        .map(|defer| {
+            let mut app =
+                build_app(&mut scenario(include_str!("../scenarios/smoke.ron")), 1).unwrap();
+            defer_write_back(&mut app);
+            app.world_mut().resource_mut::<WriteBackPolicy>().defer = defer;
+            let world = app.world_mut();
+            let division = world
+                .resource::<colony::params::Populations>()
+                .get(0)
+                .division_length;
+            let mut q = world.query::<(
+                &colony::components::Population,
+                &mut Length,
+                &mut GrowthRate,
+            )>();
+            let (_, mut len, mut rate) = q.iter_mut(world).find(|c| c.0.0 == 0).unwrap();
+            (len.0, rate.0) = (division + 0.01, 0.0);
+            let n0 = world.resource::<colony::engine::CellCount>().0;
+            world.run_schedule(SimStep);
+            assert!(world.resource::<colony::growth::SimFailure>().0.is_none());
+            let n = world.resource::<colony::engine::CellCount>().0;
+            assert_eq!(n, n0 + 1, "defer {defer}: the first step divides it");
+            for _ in 0..3 {
+                world.run_schedule(SimStep);
+            }
+            world.run_system_cached(sync_cells).unwrap();
+            (cells_by_id(world), *world.resource::<WriteBackPolicy>())
+        })
+        .into();
+    assert!(ends[1].1.deferred > 0, "the steps deferred");
+    assert!(ends[0].0 == ends[1].0, "the cells differ");
+}
