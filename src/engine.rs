@@ -818,7 +818,7 @@ pub fn rebuild_neighbour_grid(
     (physics, workers, law): (Res<Physics>, Res<Workers>, Res<Law>),
     (mut times, mut failure): (ResMut<StageTimes>, ResMut<SimFailure>),
     (mut count, mut carry): (ResMut<CellCount>, ResMut<CarriedForces>),
-    (written, policy): (Res<WrittenBack>, Res<WriteBackPolicy>),
+    (written, policy, mut clock): (Res<WrittenBack>, Res<WriteBackPolicy>, ResMut<SimClock>),
 ) {
     let start = Instant::now();
     let carried = std::mem::take(&mut carry.carried);
@@ -857,7 +857,7 @@ pub fn rebuild_neighbour_grid(
         // result): only the changed cells and the new ones need a look.
         let known = changed.as_deref().filter(|_| same_law);
         if let Err(e) = list.update_known(&state, physics.width, pool, known) {
-            failure.0.get_or_insert(e.to_string());
+            fail(&mut failure, &mut clock, &policy, e.to_string());
         }
         carry.patch = only_mothers;
     }
@@ -1034,9 +1034,9 @@ pub fn integrate_cells(
     }
     if policy.defer && policy.since < MAX_DEFERRED_STEPS {
         // The next reader brings the components up ([`WriteBackPolicy`]);
-        // until then the packing reads nothing from them, and they are
-        // what the last write-back left (or, for the cells changed by its
-        // step's divisions, the division), a whole state of the colony.
+        // until then the packing reads nothing from them, and they hold
+        // the colony as the step of the last write-back ended (its
+        // divisions included): a whole state of it, for a failure's output.
         policy.behind = true;
         policy.since += 1;
         policy.deferred += 1;
@@ -1067,11 +1067,15 @@ pub fn integrate_cells(
     times.integrate += start.elapsed();
 }
 
-/// Stop the run with `message`. When the cells' components are behind the
-/// packed state ([`WriteBackPolicy`]), the run ends at the step they were
-/// last written back after: the clock goes back to it, so the last frame
-/// and the run's message name the step the files hold.
+/// Stop the run with `message` (unless it stopped already). When the
+/// cells' components are behind the packed state ([`WriteBackPolicy`]),
+/// the run ends at the step they were last written back after: the clock
+/// goes back to it, so the last frame and the run's message name the step
+/// the files hold.
 fn fail(failure: &mut SimFailure, clock: &mut SimClock, policy: &WriteBackPolicy, message: String) {
+    if failure.0.is_some() {
+        return;
+    }
     let mut message = message;
     if policy.behind {
         let (kept, last) = (policy.written_at.step, clock.step);
