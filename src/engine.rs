@@ -856,6 +856,10 @@ pub fn rebuild_neighbour_grid(
         // The list's last update was at the cells as carried (the step's
         // result): only the changed cells and the new ones need a look.
         let known = changed.as_deref().filter(|_| same_law);
+        if policy.behind {
+            // The packing read nothing: the cells are the last update's.
+            list.vouch_same_cells();
+        }
         if let Err(e) = list.update_known(&state, physics.width, pool, known) {
             fail(&mut failure, &mut clock, &policy, e.to_string());
         }

@@ -85,6 +85,8 @@ pub struct NeighbourList {
     /// geometry changed (see [`Self::patch_forces`]); `None` after any
     /// other update.
     divided: Option<(u64, Vec<u32>)>,
+    /// [`Self::vouch_same_cells`] was called for the next update.
+    vouched: bool,
 }
 
 /// The geometry of the cells at the last rebuild (or, for daughters, at
@@ -170,12 +172,21 @@ impl NeighbourList {
             version: 0,
             scattered: false,
             divided: None,
+            vouched: false,
         }
+    }
+
+    /// The caller vouches that the next [`Self::update_known`]'s state holds
+    /// the same cells in the same order as the last update's (the engine
+    /// does when the packing read nothing, [`crate::engine::WriteBackPolicy`]):
+    /// its check then skips the comparison of the entities.
+    pub fn vouch_same_cells(&mut self) {
+        self.vouched = true;
     }
 
     /// Whether the list still holds every pair that can touch in `state`.
     pub fn is_valid_for(&self, state: &CellState, width: f64) -> bool {
-        self.check(state, width, None)
+        self.check(state, width, None, false)
             .is_ok_and(|v| v.same_cells && v.over.is_empty())
     }
 
@@ -188,6 +199,7 @@ impl NeighbourList {
         state: &CellState,
         width: f64,
         pool: Option<&Team>,
+        vouched: bool,
     ) -> Result<Verdict, GridError> {
         let n = state.len();
         // Whether the cells are the list's is decided chunk by chunk, in
@@ -196,7 +208,7 @@ impl NeighbourList {
         let starts = (0..n).step_by(PASS_CHUNK);
         let parts = map_items(pool_for(pool, n), starts, |lo| {
             let hi = (lo + PASS_CHUNK).min(n);
-            let same = same_count && self.entities[lo..hi] == state.entity[lo..hi];
+            let same = same_count && (vouched || self.entities[lo..hi] == state.entity[lo..hi]);
             // Nearly always every value is finite and no cell is past the
             // limit: a branch-free pass in vector lanes says so, and only a
             // chunk where it does not runs the loop below, which finds the
@@ -406,11 +418,12 @@ impl NeighbourList {
                     && c.last().is_none_or(|&i| i < old)
             })
             .map(|c| c.iter().copied().chain(old..n).collect());
-        let check = |list: &Self| match &known {
+        let vouched = std::mem::take(&mut self.vouched);
+        let check = |list: &Self, vouched| match &known {
             Some(cells) => list.check_cells(state, width, cells),
-            None => list.check(state, width, pool),
+            None => list.check(state, width, pool, vouched),
         };
-        let mut verdict = check(self)?;
+        let mut verdict = check(self, vouched)?;
         let pending = std::mem::take(&mut self.pending);
         let mut divided = Some(Vec::new());
         let mut rebuilt = false;
@@ -425,7 +438,7 @@ impl NeighbourList {
                     None => false,
                 };
                 if kept {
-                    verdict = check(self)?;
+                    verdict = check(self, false)?;
                     kept = verdict.same_cells;
                 }
             }
