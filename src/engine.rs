@@ -329,6 +329,17 @@ pub struct WriteBackPolicy {
     written_at: SimClock,
 }
 
+impl WriteBackPolicy {
+    /// The components were just written back, after the step that left
+    /// the clock at `clock`.
+    fn caught_up(&mut self, clock: SimClock) {
+        self.behind = false;
+        self.since = 0;
+        self.due_after = f64::NEG_INFINITY;
+        self.written_at = clock;
+    }
+}
+
 /// Most steps in a row whose write-back waits: when a step fails, the
 /// run ends with the cells as the last written-back step left them, so
 /// this bounds the steps its output may lack.
@@ -370,10 +381,7 @@ pub fn sync_cells(
     }
     write_back(&mut cells, &state, workers.pool.as_ref());
     written.0 = Some(tick.this_run());
-    policy.behind = false;
-    policy.since = 0;
-    policy.due_after = f64::NEG_INFINITY;
-    policy.written_at = *clock;
+    policy.caught_up(*clock);
 }
 
 /// [`sync_cells`] when a cell is due to divide: [`divide_cells`] reads the
@@ -1036,6 +1044,7 @@ pub fn integrate_cells(
         fail(&mut failure, &mut clock, &policy, message);
         return;
     }
+    clock.advance(report.dt);
     if policy.defer && policy.since < MAX_DEFERRED_STEPS {
         // The next reader brings the components up ([`WriteBackPolicy`]);
         // until then the packing reads nothing from them, and they hold
@@ -1049,18 +1058,12 @@ pub fn integrate_cells(
         // Every cell's three ticks are this run's now (`write_back` and the
         // `Mut`s of its fallback both mark them so).
         written.0 = Some(tick.this_run());
-        policy.behind = false;
-        policy.since = 0;
-        policy.due_after = f64::NEG_INFINITY;
+        policy.caught_up(*clock);
     }
     if report.forces_at_end {
         std::mem::swap(&mut *forces, &mut carry.spare);
         carry.carried = true;
         carry.law = Some(law.0);
-    }
-    clock.advance(report.dt);
-    if !policy.behind {
-        policy.written_at = *clock;
     }
     times.steps += 1;
     times.cell_steps += state.len() as u64;
@@ -1076,11 +1079,15 @@ pub fn integrate_cells(
 /// the run ends at the step they were last written back after: the clock
 /// goes back to it, so the last frame and the run's message name the step
 /// the files hold.
-fn fail(failure: &mut SimFailure, clock: &mut SimClock, policy: &WriteBackPolicy, message: String) {
+fn fail(
+    failure: &mut SimFailure,
+    clock: &mut SimClock,
+    policy: &WriteBackPolicy,
+    mut message: String,
+) {
     if failure.0.is_some() {
         return;
     }
-    let mut message = message;
     if policy.behind {
         let (kept, last) = (policy.written_at.step, clock.step);
         message += &format!(
