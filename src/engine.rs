@@ -324,19 +324,17 @@ pub struct WriteBackPolicy {
     /// While the components are behind: no cell reaches its division
     /// length before this time (`sync_for_divisions`).
     due_after: f64,
-    /// The clock after the step the components were last written back
-    /// after.
+    /// The clock of the components' state: set at the start of each
+    /// step that finds them current.
     written_at: SimClock,
 }
 
 impl WriteBackPolicy {
-    /// The components were just written back, after the step that left
-    /// the clock at `clock`.
-    fn caught_up(&mut self, clock: SimClock) {
+    /// The components were just written back.
+    fn caught_up(&mut self) {
         self.behind = false;
         self.since = 0;
         self.due_after = f64::NEG_INFINITY;
-        self.written_at = clock;
     }
 }
 
@@ -371,7 +369,7 @@ pub fn defer_write_back(app: &mut App) -> bool {
 pub fn sync_cells(
     mut cells: WriteBackQuery,
     state: Res<CellState>,
-    (workers, clock, failure): (Res<Workers>, Res<SimClock>, Res<SimFailure>),
+    (workers, failure): (Res<Workers>, Res<SimFailure>),
     (mut policy, mut written): (ResMut<WriteBackPolicy>, ResMut<WrittenBack>),
     tick: SystemChangeTick,
 ) {
@@ -381,7 +379,7 @@ pub fn sync_cells(
     }
     write_back(&mut cells, &state, workers.pool.as_ref());
     written.0 = Some(tick.this_run());
-    policy.caught_up(*clock);
+    policy.caught_up();
 }
 
 /// [`sync_cells`] when a cell is due to divide: [`divide_cells`] reads the
@@ -430,13 +428,7 @@ fn sync_for_divisions(
     if slack > 0.0 {
         policy.due_after = clock.t + slack;
     } else {
-        sync_cells(
-            cells,
-            state,
-            (workers, clock, failure),
-            (policy, written),
-            tick,
-        );
+        sync_cells(cells, state, (workers, failure), (policy, written), tick);
     }
 }
 
@@ -989,6 +981,9 @@ pub fn integrate_cells(
     } else {
         f64::INFINITY
     };
+    if !policy.behind {
+        policy.written_at = *clock;
+    }
     // From here until it is written back, the packed state may differ
     // from the cells'.
     written.0 = None;
@@ -1058,7 +1053,7 @@ pub fn integrate_cells(
         // Every cell's three ticks are this run's now (`write_back` and the
         // `Mut`s of its fallback both mark them so).
         written.0 = Some(tick.this_run());
-        policy.caught_up(*clock);
+        policy.caught_up();
     }
     if report.forces_at_end {
         std::mem::swap(&mut *forces, &mut carry.spare);

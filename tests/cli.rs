@@ -846,7 +846,7 @@ fn euler_past_its_stability_limit_fails_loudly_and_keeps_finite_files() {
         .unwrap_or_else(|| panic!("no step in: {err}"));
     let last_step = obs.lines().last().unwrap().split(',').nth(1).unwrap();
     assert_eq!(last_step, kept.to_string(), "{err}\n{obs}");
-    // (Here steps 2 to 4 divided no cell and wrote no frame.)
+    // (Here steps 1 to 4 divided no cell and wrote no frame.)
     assert!(
         err.contains(&format!(
             "were not written back to the cells; the output ends with step {kept})"
