@@ -15,9 +15,11 @@
 //! a run's snapshot under a run's default step guard (so an adaptive
 //! stepper's steps are cut by the move limit as in the run), a colony
 //! grown here under an opened one.
-//! After the timed steps, the bare force kernel (only the contact loop over
-//! the neighbour list's packed pairs) is timed on the same data, so the
-//! table shows what the rest of the step costs on top of it.
+//! Between blocks of timed steps, the bare force kernel (only the contact
+//! loop over the neighbour list's packed pairs) is timed on the same data,
+//! [`KERNEL_BLOCK`] evaluations after every [`KERNEL_BLOCK`] steps, so the
+//! table shows what the rest of the step costs on top of it, with both
+//! timed through the same seconds of a shared, noisy machine.
 
 use crate::components::{Length, Orientation, Population, Position};
 use crate::engine::{CellCount, SimStep, StageTimes};
@@ -359,6 +361,7 @@ pub fn time_steps(
     // Each step's force evaluations times the cells they covered.
     let mut cell_evaluations = 0.0;
     let mut wall = 0.0;
+    let mut kernel = KernelTimer::default();
     let cells_start = world.resource::<CellCount>().0;
     while steps < min_steps || start.elapsed().as_secs_f64() < min_seconds {
         let cells = world.resource::<CellCount>().0;
@@ -373,6 +376,12 @@ pub fn time_steps(
         steps += 1;
         let evaluations = world.resource::<StageTimes>().evaluations - evaluations_before;
         cell_evaluations += (evaluations as f64) * cells as f64;
+        if steps % KERNEL_BLOCK == 0 {
+            kernel.time(world, KERNEL_BLOCK, evictor.as_mut());
+        }
+    }
+    if kernel.evaluations == 0 {
+        kernel.time(world, KERNEL_BLOCK, evictor.as_mut());
     }
     let mean_dt = (world.resource::<SimClock>().t - t_start) / steps.max(1) as f64;
     if let Some(e) = world.resource::<crate::growth::SimFailure>().0.clone() {
@@ -381,8 +390,6 @@ pub fn time_steps(
     let t = world.resource::<StageTimes>().clone();
     let share = |d: std::time::Duration| d.as_secs_f64() / wall;
     let n_cells = world.resource::<CellCount>().0;
-    let kernel_cells = world.resource::<crate::neighbours::CellState>().len();
-    let kernel_s = time_kernel(world, min_steps, min_seconds / 3.0, evictor.as_mut());
     // One frame's measurements on this colony, timed on its own (its files
     // go to a scratch folder).
     let scratch = std::env::temp_dir().join(format!("colony-bench-{}", std::process::id()));
@@ -455,8 +462,8 @@ pub fn time_steps(
         listed_per_cell: 2.0 * listed as f64 / n,
         rebuilds,
         relisted,
-        kernel_s,
-        full_over_kernel: full_over_kernel(wall, kernel_s, kernel_cells, cell_evaluations),
+        kernel_s: kernel.spent / kernel.evaluations as f64,
+        full_over_kernel: full_over_kernel(wall, kernel.per_cell(), cell_evaluations),
         mean_dt,
         cell_order: if spatial { "spatial" } else { "spawn" },
         reorders: world.resource::<crate::order::CellOrder>().reorders - reorders_before,
@@ -466,49 +473,61 @@ pub fn time_steps(
 
 /// The full steps' `wall` seconds over the bare kernel's time for the
 /// steps' `cell_evaluations` (each force evaluation times the cells it
-/// covered): the kernel's time per cell, `kernel_s` for one evaluation on
-/// `kernel_cells` cells, times them. A colony that grows while it is timed
-/// (an adaptive stepper's) evaluated fewer cells than the kernel's, which
-/// is timed at the end; a fixed count gives `wall / evaluations /
-/// kernel_s`.
-pub fn full_over_kernel(
-    wall: f64,
-    kernel_s: f64,
-    kernel_cells: usize,
-    cell_evaluations: f64,
-) -> f64 {
-    wall / (kernel_s / kernel_cells.max(1) as f64 * cell_evaluations.max(1.0))
+/// covered): the kernel's time per cell evaluation, `kernel_per_cell`,
+/// times them. A colony that grows while it is timed (an adaptive
+/// stepper's) is weighed by the cells each evaluation covered, so a
+/// fixed count gives `wall / evaluations / kernel_s`.
+pub fn full_over_kernel(wall: f64, kernel_per_cell: f64, cell_evaluations: f64) -> f64 {
+    wall / (kernel_per_cell * cell_evaluations.max(1.0))
 }
 
-/// Wall seconds of one bare force-kernel evaluation: the run's neighbour
-/// list, as the last step left it, evaluated over and over on the run's
-/// threads (at least `min_evals` times and `min_seconds`), each after
-/// emptying the caches with `evictor` if given (not timed).
-fn time_kernel(
-    world: &mut World,
-    min_evals: u64,
-    min_seconds: f64,
-    mut evictor: Option<&mut Evictor>,
-) -> f64 {
-    let law = world.resource::<crate::engine::Law>().0;
-    let mut out = crate::mechanics::ContactForces::default();
-    let list = world.resource::<crate::neighbour_list::NeighbourList>();
-    let pool = world.resource::<crate::engine::Workers>().pool.as_ref();
-    list.evaluate(&law, pool, &mut out); // sizes the buffers
-    let start = Instant::now();
-    let mut evals = 0u64;
-    let mut spent = 0.0;
-    while evals < min_evals.max(3) || start.elapsed().as_secs_f64() < min_seconds {
-        if let Some(e) = evictor.as_deref_mut() {
-            e.run(pool);
+/// Bare force-kernel evaluations and steps alternate in blocks of this
+/// many.
+pub const KERNEL_BLOCK: u64 = 8;
+
+/// The bare force kernel's time, summed over blocks of evaluations timed
+/// between blocks of steps: the run's neighbour list, as the last step
+/// left it, evaluated over and over on the run's threads, each after
+/// emptying the caches with the evictor if given (not timed).
+#[derive(Default)]
+struct KernelTimer {
+    /// Seconds spent in the evaluations.
+    spent: f64,
+    /// Evaluations timed.
+    evaluations: u64,
+    /// Evaluations times the cells each covered.
+    cell_evaluations: f64,
+    out: crate::mechanics::ContactForces,
+}
+
+impl KernelTimer {
+    /// Time `evaluations` more on `world`'s list as it is now.
+    fn time(&mut self, world: &World, evaluations: u64, mut evictor: Option<&mut Evictor>) {
+        let law = world.resource::<crate::engine::Law>().0;
+        let list = world.resource::<crate::neighbour_list::NeighbourList>();
+        let cells = world.resource::<crate::neighbours::CellState>().len();
+        let pool = world.resource::<crate::engine::Workers>().pool.as_ref();
+        if self.evaluations == 0 {
+            // Sizes the buffers.
+            list.evaluate(&law, pool, &mut self.out);
         }
-        let one = Instant::now();
-        list.evaluate(&law, pool, &mut out);
-        spent += one.elapsed().as_secs_f64();
-        evals += 1;
+        for _ in 0..evaluations {
+            if let Some(e) = evictor.as_deref_mut() {
+                e.run(pool);
+            }
+            let one = Instant::now();
+            list.evaluate(&law, pool, &mut self.out);
+            self.spent += one.elapsed().as_secs_f64();
+            std::hint::black_box(&self.out);
+        }
+        self.evaluations += evaluations;
+        self.cell_evaluations += (evaluations * cells as u64) as f64;
     }
-    std::hint::black_box(&out);
-    spent / evals as f64
+
+    /// Seconds per cell evaluation.
+    fn per_cell(&self) -> f64 {
+        self.spent / self.cell_evaluations.max(1.0)
+    }
 }
 
 /// What the caches hold when a timed step (or bare kernel evaluation)
@@ -680,11 +699,11 @@ mod tests {
     #[test]
     fn full_over_kernel_weighs_the_kernel_by_the_cells_evaluated() {
         // 10 evaluations of 1,000 cells in 0.013 s, the kernel 1 ms on them.
-        let fixed = full_over_kernel(0.013, 1e-3, 1000, 10.0 * 1000.0);
+        let fixed = full_over_kernel(0.013, 1e-3 / 1000.0, 10.0 * 1000.0);
         assert!((fixed - 1.3).abs() < 1e-12, "{fixed}");
         // The same wall time, the kernel timed at the end on 2,000 cells
         // (2 ms), the evaluations over 1,000 cells.
-        let grown = full_over_kernel(0.013, 2e-3, 2000, 10.0 * 1000.0);
+        let grown = full_over_kernel(0.013, 2e-3 / 2000.0, 10.0 * 1000.0);
         assert!((grown - 1.3).abs() < 1e-12, "{grown}");
         // Per evaluation at the end's size it would have read 0.65.
         assert!((0.013_f64 / 10.0 / 2e-3 - 0.65).abs() < 1e-12);
