@@ -285,6 +285,18 @@ pub fn grow_colonies(
     threads: usize,
     log: impl Fn(&str),
 ) -> Result<Vec<Colony>, RunError> {
+    grow_colonies_with(sizes, threads, true, log).map(|(colonies, _)| colonies)
+}
+
+/// [`grow_colonies`], with the write-back deferred as in a run (`defer`)
+/// or after every step (the same colonies either way), and the number of
+/// steps whose write-back was deferred.
+fn grow_colonies_with(
+    sizes: &[usize],
+    threads: usize,
+    defer: bool,
+    log: impl Fn(&str),
+) -> Result<(Vec<Colony>, u64), RunError> {
     let mut s = load(&scenario_text(
         FAST_DIVISION_TIME,
         GROWTH_STEPPER,
@@ -292,6 +304,9 @@ pub fn grow_colonies(
         OPEN_GUARD,
     ))?;
     let mut app = build_app(&mut s, threads)?;
+    if defer {
+        crate::engine::defer_write_back(&mut app);
+    }
     let world = app.world_mut();
     let mut saved = Vec::new();
     let start = Instant::now();
@@ -303,6 +318,12 @@ pub fn grow_colonies(
                 return Err(RunError::Simulation(e));
             }
         }
+        // The count rises only at a division, whose stage writes the
+        // components back first, so they are current here; the sync keeps
+        // the read right if that ever changes.
+        world
+            .run_system_cached(crate::engine::sync_cells)
+            .expect("sync_cells runs on any world the engine built");
         let cells: Vec<SavedCell> = q
             .iter(world)
             .map(|(p, o, l, pop)| (p.0.x, p.0.y, o.0, l.0, pop.0))
@@ -315,7 +336,8 @@ pub fn grow_colonies(
         ));
         saved.push(Colony::Saved(cells));
     }
-    Ok(saved)
+    let deferred = world.resource::<crate::engine::WriteBackPolicy>().deferred;
+    Ok((saved, deferred))
 }
 
 /// Time `min_seconds` (at least `min_steps` steps) of full steps from
@@ -707,6 +729,32 @@ mod tests {
         assert!((grown - 1.3).abs() < 1e-12, "{grown}");
         // Per evaluation at the end's size it would have read 0.65.
         assert!((0.013_f64 / 10.0 / 2e-3 - 0.65).abs() < 1e-12);
+    }
+
+    /// The benchmark grows its colonies with the write-back deferred, as a
+    /// run does: the cells it saves are those of a world written back
+    /// after every step, bit for bit.
+    #[test]
+    fn colonies_grown_with_the_write_back_deferred_are_the_same() {
+        let grow = |defer| {
+            let (colonies, deferred) =
+                super::grow_colonies_with(&[60, 150], 2, defer, |_| {}).unwrap();
+            let bits = colonies.iter().map(|c| match c {
+                super::Colony::Saved(cells) => cells
+                    .iter()
+                    .map(|&(x, y, th, l, p)| {
+                        (x.to_bits(), y.to_bits(), th.to_bits(), l.to_bits(), p)
+                    })
+                    .collect::<Vec<_>>(),
+                super::Colony::Snapshot(_) => unreachable!("grown colonies are saved cells"),
+            });
+            (bits.collect::<Vec<_>>(), deferred)
+        };
+        let ((deferred, steps), (immediate, none)) = (grow(true), grow(false));
+        // Some steps' write-back waited (else this compares nothing).
+        assert!(steps > 0 && none == 0, "{steps} {none}");
+        assert!(deferred[1].len() >= 150);
+        assert_eq!(deferred, immediate);
     }
 
     #[test]
