@@ -88,8 +88,9 @@ enum Command {
         /// Least number of timed steps per measurement.
         #[arg(long, default_value_t = 20)]
         min_steps: u64,
-        /// Least wall seconds per measurement (with --caches cold the
-        /// untimed emptying of the caches counts toward it).
+        /// Least wall seconds per measurement: the timed steps and the bare
+        /// kernel's evaluations between them (with --caches cold the
+        /// untimed emptying of the caches counts toward it too).
         #[arg(long, default_value_t = 3.0)]
         min_seconds: f64,
         /// Steppers to time, comma-separated `name:dt` (names: euler, heun,
