@@ -34,9 +34,7 @@ use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
     for_each_contact_in, pool_for,
 };
-use crate::neighbours::{
-    Batch, CellState, GridError, NeighbourGrid, PREFETCH_MIN_CELLS, Rod, fill_rods, fill_rods_then,
-};
+use crate::neighbours::{CellState, GridError, NeighbourGrid, PREFETCH_MIN_CELLS, Rod, fill_rods};
 use crate::parallel::Team;
 use crate::parallel::{PASS_CHUNK, map_items};
 use bevy_ecs::prelude::*;
@@ -421,19 +419,6 @@ impl NeighbourList {
             })
             .map(|c| c.iter().copied().chain(old..n).collect());
         let vouched = std::mem::take(&mut self.vouched);
-        // Nearly always the cells are the last update's and none moved past
-        // half the skin: one pass in the list's order then fills the rods
-        // and checks the cells with the values it gathered for them.
-        // Otherwise the rods it filled stand (for the same order), and the
-        // check below finds what changed.
-        let filled = known.is_none()
-            && self.pending.is_empty()
-            && [self.entities.len(), self.reference.pos.len()] == [n, n]
-            && [self.rods.len(), self.source.len()] == [n, n];
-        if filled && self.fill_checked(state, width, pool, vouched) {
-            self.divided = Some((version, Vec::new()));
-            return Ok(());
-        }
         let check = |list: &Self, vouched| match &known {
             Some(cells) => list.check_cells(state, width, cells),
             None => list.check(state, width, pool, vouched),
@@ -477,9 +462,6 @@ impl NeighbourList {
                     self.rods[k] = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
                 }
             }
-            // Filled by the pass that found a cell to look at (listing a
-            // cell again keeps the order).
-            None if filled && !rebuilt => {}
             None => {
                 let (source, ahead) = (&self.source, self.scattered && n >= PREFETCH_MIN_CELLS);
                 let items = self
@@ -493,47 +475,6 @@ impl NeighbourList {
         }
         self.divided = divided.map(|touched| (version, touched));
         Ok(())
-    }
-
-    /// Fill the rods for `state` in the list's order and, in the same pass,
-    /// [`Self::check`] its cells with the values gathered for the rods:
-    /// true when every value is finite, no cell moved past half the skin
-    /// and (unless `vouched`) every cell is the list's. For a list whose
-    /// rods, order and references are `state`'s size.
-    fn fill_checked(
-        &mut self,
-        state: &CellState,
-        width: f64,
-        pool: Option<&Team>,
-        vouched: bool,
-    ) -> bool {
-        let n = state.len();
-        let limit = 0.5 * self.skin * width;
-        let (r, entities) = (&self.reference, &self.entities);
-        let (source, ahead) = (&self.source, self.scattered && n >= PREFETCH_MIN_CELLS);
-        let items = self
-            .rods
-            .chunks_mut(PASS_CHUNK)
-            .zip(source.chunks(PASS_CHUNK));
-        let flags = map_items(pool_for(pool, n), items, |(rods, source)| {
-            let mut flagged = false;
-            let mut near = NearBatch::default();
-            fill_rods_then(
-                rods,
-                |k| source[k] as usize,
-                state,
-                width,
-                ahead,
-                |b| {
-                    flagged |= near.is_flagged(b, r, width, limit);
-                    if !vouched {
-                        flagged |= b.cells.iter().any(|&i| entities[i] != state.entity[i]);
-                    }
-                },
-            );
-            flagged
-        });
-        !flags.into_iter().any(|f| f)
     }
 
     /// [`Self::check`] for a state that differs from the last update's
@@ -1104,63 +1045,6 @@ fn axis_move(now: (glam::DVec2, f64, f64), reference: (glam::DVec2, f64, f64), w
     let h = 0.5 * (l - width).max(0.0);
     let h0 = 0.5 * (l0 - width).max(0.0);
     (p - p0).length() + (th - th0).abs() * h.max(h0) + (h - h0).abs()
-}
-
-/// A batch's references, gathered for [`NearBatch::is_flagged`].
-struct NearBatch {
-    pos: [glam::DVec2; NEAR_BATCH],
-    theta: [f64; NEAR_BATCH],
-    len: [f64; NEAR_BATCH],
-    slack: [f64; NEAR_BATCH],
-}
-
-const NEAR_BATCH: usize = crate::neighbours::FILL_BATCH;
-
-impl Default for NearBatch {
-    fn default() -> Self {
-        Self {
-            pos: [glam::DVec2::ZERO; NEAR_BATCH],
-            theta: [0.0; NEAR_BATCH],
-            len: [0.0; NEAR_BATCH],
-            slack: [0.0; NEAR_BATCH],
-        }
-    }
-}
-
-impl NearBatch {
-    /// Whether a cell of batch `b` has a non-finite value or moved, with its
-    /// slack, past `limit` from its reference in `r`: the test of
-    /// [`NeighbourList::any_over_or_non_finite`], on the batch's values.
-    #[inline(always)]
-    fn is_flagged(&mut self, b: &Batch<'_>, r: &Reference, width: f64, limit: f64) -> bool {
-        let m = b.cells.len();
-        for (j, &i) in b.cells.iter().enumerate() {
-            self.pos[j] = r.pos[i];
-            self.theta[j] = r.theta[i];
-            self.len[j] = r.len[i];
-            self.slack[j] = r.slack[i];
-        }
-        let (pos0, theta0, len0, slack) = (
-            &self.pos[..m],
-            &self.theta[..m],
-            &self.len[..m],
-            &self.slack[..m],
-        );
-        let (pos, theta, len) = (&b.pos[..m], &b.theta[..m], &b.len[..m]);
-        on_widest(
-            #[inline(always)]
-            || {
-                let mut flagged = false;
-                for j in 0..m {
-                    let l = len[j];
-                    let moved =
-                        axis_move((pos[j], theta[j], l), (pos0[j], theta0[j], len0[j]), width);
-                    flagged |= (moved + slack[j] > limit) | moved.is_nan() | !l.is_finite();
-                }
-                flagged
-            },
-        )
-    }
 }
 
 /// Distance from `p` to `rod`'s axis segment.

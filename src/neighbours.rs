@@ -280,42 +280,11 @@ pub fn fill_rods(
     width: f64,
     ahead: bool,
 ) {
-    fill_rods_then(rods, cell, state, width, ahead, |_: &Batch<'_>| {});
-}
-
-/// Most cells in a batch of [`fill_rods_then`].
-pub const FILL_BATCH: usize = 256;
-
-/// One batch of cells of [`fill_rods_then`], as it gathered them: their
-/// packed indices and values, each slice the batch's length.
-pub struct Batch<'a> {
-    /// Packed indices.
-    pub cells: &'a [usize],
-    /// Positions.
-    pub pos: &'a [DVec2],
-    /// Angles.
-    pub theta: &'a [f64],
-    /// Lengths.
-    pub len: &'a [f64],
-}
-
-/// [`fill_rods`], handing each batch of cells to `then` as it was gathered
-/// (so a pass that reads the same values, the neighbour list's check, runs
-/// in the same pass without reading them again).
-#[inline]
-pub fn fill_rods_then(
-    rods: &mut [Rod],
-    cell: impl Fn(usize) -> usize,
-    state: &CellState,
-    width: f64,
-    ahead: bool,
-    mut then: impl FnMut(&Batch<'_>),
-) {
-    const BATCH: usize = FILL_BATCH;
+    const BATCH: usize = 256;
     /// Cells ahead whose angle, position and length are fetched.
     const AHEAD: usize = 16;
     let (mut theta, mut sin, mut cos) = ([0.0; BATCH], [0.0; BATCH], [0.0; BATCH]);
-    let (mut pos, mut len, mut cells) = ([DVec2::ZERO; BATCH], [0.0; BATCH], [0usize; BATCH]);
+    let (mut pos, mut len) = ([DVec2::ZERO; BATCH], [0.0; BATCH]);
     for (b, rods) in rods.chunks_mut(BATCH).enumerate() {
         let m = rods.len();
         // The batch's cells gathered once, then the rods built from
@@ -328,24 +297,15 @@ pub fn fill_rods_then(
                 prefetch(&state.len[a]);
             }
             let i = cell(b * BATCH + j);
-            cells[j] = i;
             theta[j] = state.theta[i];
             pos[j] = state.pos[i];
             len[j] = state.len[i];
         }
         crate::trig::sin_cos_slice(&theta[..m], &mut sin[..m], &mut cos[..m]);
-        {
-            let (pos, len, sin, cos) = (&pos[..m], &len[..m], &sin[..m], &cos[..m]);
-            for (j, rod) in rods.iter_mut().enumerate() {
-                *rod = Rod::with_axis(pos[j], DVec2::new(cos[j], sin[j]), len[j], width);
-            }
+        let (pos, len, sin, cos) = (&pos[..m], &len[..m], &sin[..m], &cos[..m]);
+        for (j, rod) in rods.iter_mut().enumerate() {
+            *rod = Rod::with_axis(pos[j], DVec2::new(cos[j], sin[j]), len[j], width);
         }
-        then(&Batch {
-            cells: &cells[..m],
-            pos: &pos[..m],
-            theta: &theta[..m],
-            len: &len[..m],
-        });
     }
 }
 
