@@ -67,11 +67,17 @@ for o in OBS:
     if len(ve) < 2 or len(va) < 2:
         continue
     (me, se), (ma, sa) = stats(ve), stats(va)
-    welch = (ma - me) / math.sqrt(sa ** 2 / len(va) + se ** 2 / len(ve))
+    pooled = math.sqrt(sa ** 2 / len(va) + se ** 2 / len(ve))
+    if pooled == 0:
+        # Every colony of both methods has the same value (a periphery
+        # that is all of one population, say).
+        print(f"{o:26s} {euler}: {me:.4g} ({len(ve)}) | {method}: {ma:.4g} ({len(va)}) | every colony the same")
+        continue
+    welch = (ma - me) / pooled
     z = (ma - me) / se if se > 0 else float("nan")
     worst = max(worst, abs(z))
     line = (f"{o:26s} {euler}: {me:.4g} ± {se:.3g} ({len(ve)}) | {method}: {ma:.4g} ± {sa:.3g} ({len(va)})"
-            f" | diff {z:+.2f} Euler spreads, {(ma - me) / sa:+.2f} its own, Welch t {welch:+.2f}")
+            f" | diff {z:+.2f} Euler spreads, {(ma - me) / sa if sa > 0 else float('nan'):+.2f} its own, Welch t {welch:+.2f}")
     p = paired(last[euler], last[method], o)
     if p:
         line += f" | same seed {p[0]:+.3g}, paired t {p[1]:+.2f}, above {p[2]} below {p[3]} of {p[4]}"
