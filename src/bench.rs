@@ -714,17 +714,17 @@ mod tests {
 
     /// The kernel's time scales with the cells each evaluation covered:
     /// with a fixed colony the ratio is the full step's time per
-    /// evaluation over the kernel's; for a colony timed on half the cells
-    /// of the one the kernel was timed on (an adaptive stepper's, grown
-    /// while timed) it reads the same, where the time per evaluation over
-    /// the kernel's at the end's size would read half.
+    /// evaluation over the kernel's; for steps on half the cells the
+    /// kernel was timed on (an adaptive stepper's colony, grown while
+    /// timed) it reads the same, where the time per evaluation over the
+    /// kernel's at the larger size would read half.
     #[test]
     fn full_over_kernel_weighs_the_kernel_by_the_cells_evaluated() {
         // 10 evaluations of 1,000 cells in 0.013 s, the kernel 1 ms on them.
         let fixed = full_over_kernel(0.013, 1e-3 / 1000.0, 10.0 * 1000.0);
         assert!((fixed - 1.3).abs() < 1e-12, "{fixed}");
-        // The same wall time, the kernel timed at the end on 2,000 cells
-        // (2 ms), the evaluations over 1,000 cells.
+        // The same wall time, the kernel timed on 2,000 cells (2 ms, once
+        // the colony had grown), the evaluations over 1,000 cells.
         let grown = full_over_kernel(0.013, 2e-3 / 2000.0, 10.0 * 1000.0);
         assert!((grown - 1.3).abs() < 1e-12, "{grown}");
         // Per evaluation at the end's size it would have read 0.65.
