@@ -498,7 +498,8 @@ pub fn pack_cells(
     let changed = map_items(pool_for(pool, n), items, |(mut to, table, from, at)| {
         // The part of this range that held cells before.
         let kept = to.len().min(old.saturating_sub(at));
-        let same = to.entity[..kept] == table.entity[from..from + kept];
+        let same =
+            crate::neighbours::same_entities(&to.entity[..kept], &table.entity[from..from + kept]);
         match written {
             Some(tick) if same => pack_written(&mut to, table, from, kept, at, tick, compare),
             _ => pack_range(&mut to, table, from, kept, at, compare && same),

@@ -8,7 +8,7 @@
 
 use crate::contact_batch::on_widest;
 use crate::mechanics::{ContactForces, ContactLaw};
-use crate::neighbour_list::NeighbourList;
+use crate::neighbour_list::{NeighbourList, RodChunk, RodStamp, RodWriter, Written};
 use crate::neighbours::CellState;
 use crate::parallel::Team;
 use crate::parallel::{PASS_CHUNK, map_items};
@@ -92,6 +92,53 @@ impl<'a> Dynamics<'a> {
         result.map_err(|e| StepError::new(e.to_string()))?;
         self.evaluations += 1;
         Ok(&self.scratch)
+    }
+
+    /// The forces of the last evaluation (which the pass that computes the
+    /// next state may read) and, if `write`, a writer of the rods of that
+    /// state, whose `n` cells [`Self::forces_at_written`] is to evaluate
+    /// next ([`NeighbourList::rod_writer`]).
+    pub fn forces_and_rod_writer(
+        &mut self,
+        n: usize,
+        write: bool,
+    ) -> (&ContactForces, Option<RodWriter<'_>>) {
+        let width = self.law.width;
+        let list = match &mut self.shared_list {
+            Some(list) => &mut **list,
+            None => &mut self.own_list,
+        };
+        let writer = if write {
+            list.rod_writer(n, width)
+        } else {
+            None
+        };
+        (&self.scratch, writer)
+    }
+
+    /// Contact forces at an intermediate `state` whose rods a writer of
+    /// [`Self::forces_and_rod_writer`] wrote (`written`), else as
+    /// [`Self::forces_at`].
+    pub fn forces_at_written(
+        &mut self,
+        state: &CellState,
+        written: Option<Written>,
+    ) -> Result<&ContactForces, StepError> {
+        let (law, pool) = (self.law, self.pool);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let result = self
+            .list()
+            .forces_written(state, law, pool, written, &mut scratch);
+        self.scratch = scratch;
+        result.map_err(|e| StepError::new(e.to_string()))?;
+        self.evaluations += 1;
+        Ok(&self.scratch)
+    }
+
+    /// The forces of the last evaluation ([`Self::forces_at`] or
+    /// [`Self::forces_at_written`]).
+    pub fn last_forces(&self) -> &ContactForces {
+        &self.scratch
     }
 
     /// `f(i, j, contact)` of every contact of an intermediate `state` where
@@ -756,6 +803,22 @@ fn copy_cells(to: &mut crate::neighbours::CellSlicesMut<'_>, from: &CellState, l
     to.pop.copy_from_slice(&from.pop[lo..hi]);
 }
 
+/// A rod writer's stamp and chunks, one per [`PASS_CHUNK`] cells, for a
+/// pass to zip with its own chunks; without a writer, `None` for each.
+fn rod_chunks(
+    writer: Option<RodWriter<'_>>,
+) -> (Option<RodStamp>, impl Iterator<Item = Option<RodChunk<'_>>>) {
+    let (stamp, chunks) = match writer {
+        Some(writer) => {
+            let (stamp, chunks) = writer.into_chunks();
+            (Some(stamp), chunks)
+        }
+        None => (None, Vec::new()),
+    };
+    let chunks = chunks.into_iter().map(Some);
+    (stamp, chunks.chain(std::iter::repeat_with(|| None)))
+}
+
 /// One RKC stage's combination (see [`RkcStages::advance`]).
 struct Stage {
     c0: f64,
@@ -888,6 +951,23 @@ impl RkcStages {
         s: usize,
         order: RkcOrder,
     ) -> Result<f64, StepError> {
+        self.advance_with(state, dynamics, h, s, order, false)
+            .map(|(max_move, _)| max_move)
+    }
+
+    /// [`Self::advance_order`], and with `evaluate_result` the result's
+    /// rods written into the list on the way: the caller is to evaluate the
+    /// forces at `state` next, with [`Dynamics::forces_at_written`] given
+    /// what this returns.
+    fn advance_with(
+        &mut self,
+        state: &mut CellState,
+        dynamics: &mut Dynamics<'_>,
+        h: f64,
+        s: usize,
+        order: RkcOrder,
+        evaluate_result: bool,
+    ) -> Result<(f64, Option<Written>), StepError> {
         let first = order == RkcOrder::First;
         let s = if first { s.max(1) } else { s.max(2) };
         let (friction, width) = (dynamics.physics.friction, dynamics.physics.width);
@@ -919,15 +999,21 @@ impl RkcStages {
         let mu1 = b[1] * w1;
         prev.resize(n);
         prev2.resize(n);
-        {
+        // Each pass that computes a state to evaluate writes its rods into
+        // the list on the way (`RodWriter`), while the values are at hand.
+        let mut written = {
+            // With one stage this state is the result's, not evaluated.
+            let writer = dynamics.forces_and_rod_writer(n, s >= 2).1;
+            let (stamp, rods) = rod_chunks(writer);
             let items = prev
                 .slices_mut()
                 .chunks(PASS_CHUNK)
                 .into_iter()
                 .zip(prev2.slices_mut().chunks(PASS_CHUNK))
-                .enumerate();
+                .enumerate()
+                .zip(rods);
             let (y0, f0) = (&*y0, &*f0);
-            map_items(pool, items, |(c, (one, mut two))| {
+            let parts = map_items(pool, items, |((c, (one, mut two)), rods)| {
                 let lo = c * PASS_CHUNK;
                 copy_cells(&mut two, y0, lo);
                 let (m, hi) = (one.len(), lo + one.len());
@@ -951,21 +1037,32 @@ impl RkcStages {
                         }
                     },
                 );
+                rods.map(|rods| rods.write(one.entity, one.pos, one.theta, one.len))
             });
-        }
+            stamp.map(|stamp| stamp.seal(parts.into_iter().flatten()))
+        };
         for j in 2..=s {
             let mu = 2.0 * b[j] * w0 / b[j - 1];
             let nu = -b[j] / b[j - 2];
             let mu_t = 2.0 * b[j] * w1 / b[j - 1];
             let gamma_t = -a(j - 1) * mu_t;
-            let forces = dynamics.forces_at(prev)?;
+            dynamics.forces_at_written(prev, written.take())?;
+            // The last stage's lengths are replaced below: its rods are
+            // written there.
+            let (forces, writer) = dynamics.forces_and_rod_writer(n, j < s);
+            let (stamp, rods) = rod_chunks(writer);
             let c0 = if first { 0.0 } else { 1.0 - mu - nu };
             // Cell by cell, in fixed chunks on the pool: the same
             // arithmetic for any number of threads. The stage's slopes are
             // taken from its forces on the way (as `slopes_on` would), and
             // the next stage overwrites the one before last, which it no
             // longer needs: then the two swap.
-            let items = prev2.chunks_mut(PASS_CHUNK).enumerate();
+            let items = prev2
+                .slices_mut()
+                .chunks(PASS_CHUNK)
+                .into_iter()
+                .enumerate()
+                .zip(rods);
             let (y0, f0, one) = (&*y0, &*f0, &*prev);
             let stage = Stage {
                 c0,
@@ -977,9 +1074,19 @@ impl RkcStages {
                 friction,
                 first,
             };
-            map_items(pool, items, |(c, (pos2, theta2, len2, _))| {
-                stage.apply((pos2, theta2, len2), y0, one, forces, f0, c * PASS_CHUNK);
+            let parts = map_items(pool, items, |((c, two), rods)| {
+                let lo = c * PASS_CHUNK;
+                stage.apply(
+                    (&mut *two.pos, &mut *two.theta, &mut *two.len),
+                    y0,
+                    one,
+                    forces,
+                    f0,
+                    lo,
+                );
+                rods.map(|rods| rods.write(two.entity, two.pos, two.theta, two.len))
             });
+            written = stamp.map(|stamp| stamp.seal(parts.into_iter().flatten()));
             std::mem::swap(prev, prev2);
         }
         // The last stage's positions and angles become the result (the
@@ -988,14 +1095,22 @@ impl RkcStages {
         std::mem::swap(&mut state.pos, &mut prev.pos);
         std::mem::swap(&mut state.theta, &mut prev.theta);
         let y0 = &*y0;
-        let items = state.chunks_mut(PASS_CHUNK).enumerate();
-        let moves = map_items(pool, items, |(c, (pos, theta, len, _))| {
-            let (lo, m) = (c * PASS_CHUNK, pos.len());
+        let writer = dynamics.forces_and_rod_writer(n, evaluate_result).1;
+        let (stamp, rods) = rod_chunks(writer);
+        let items = state
+            .slices_mut()
+            .chunks(PASS_CHUNK)
+            .into_iter()
+            .enumerate()
+            .zip(rods);
+        let parts = map_items(pool, items, |((c, cells), rods)| {
+            let (lo, m) = (c * PASS_CHUNK, cells.pos.len());
             let hi = lo + m;
-            on_widest(
+            let moved = on_widest(
                 #[inline(always)]
                 || {
-                    let (pos, theta, len) = (&pos[..m], &theta[..m], &mut len[..m]);
+                    let (pos, theta) = (&cells.pos[..m], &cells.theta[..m]);
+                    let len = &mut cells.len[..m];
                     let (y0_pos, y0_theta) = (&y0.pos[lo..hi], &y0.theta[lo..hi]);
                     let (y0_len, y0_rate) = (&y0.len[lo..hi], &y0.rate[lo..hi]);
                     largest_of(m, |k| {
@@ -1006,9 +1121,13 @@ impl RkcStages {
                         outline_move(dr, dth, y0_len[k], width)
                     })
                 },
-            )
+            );
+            let rods = rods.map(|rods| rods.write(cells.entity, cells.pos, cells.theta, cells.len));
+            (moved, rods)
         });
-        Ok(moves.into_iter().fold(0.0, f64::max))
+        let max_move = parts.iter().map(|p| p.0).fold(0.0, f64::max);
+        let written = stamp.map(|stamp| stamp.seal(parts.into_iter().filter_map(|p| p.1)));
+        Ok((max_move, written))
     }
 
     /// Put `state` back to the step's start.
@@ -1423,7 +1542,6 @@ pub struct AdaptiveRkc {
     previous: Option<(f64, f64)>,
     /// What set `dt`, the next trial's size.
     dt_limit: StepLimit,
-    f1: Vec<(DVec2, f64)>,
     est: Vec<(DVec2, f64)>,
     /// Each cell's error of the last trial step, in `d`.
     cell_error: Vec<f64>,
@@ -1459,7 +1577,6 @@ impl AdaptiveRkc {
             rho_age: None,
             previous: None,
             dt_limit: StepLimit::Method,
-            f1: Vec::new(),
             est: Vec::new(),
             cell_error: Vec::new(),
         }
@@ -1553,11 +1670,9 @@ impl Stepper for AdaptiveRkc {
             let s = Rkc::stages_for_order(h, self.rho, self.order);
             let trial = self
                 .stages
-                .advance_order(state, dynamics, h, s, self.order)
-                .and_then(|max_move| {
-                    let pool = dynamics.pool;
-                    let forces = dynamics.forces_at(state)?;
-                    slopes_on(state, forces, friction, &mut self.f1, pool);
+                .advance_with(state, dynamics, h, s, self.order, true)
+                .and_then(|(max_move, written)| {
+                    dynamics.forces_at_written(state, written)?;
                     Ok(max_move)
                 });
             let Ok(max_move) = trial else {
@@ -1569,7 +1684,9 @@ impl Stepper for AdaptiveRkc {
                 continue;
             };
             // SSV98: est = 0.8 (y_n − y_{n+1}) + 0.4 h (F_n + F_{n+1}), at rod points.
-            let (y0, f0, f1) = (&self.stages.y0, &self.stages.f0, &self.f1);
+            let (y0, f0) = (&self.stages.y0, &self.stages.f0);
+            // The result's slopes F_{n+1} from its forces, on the way.
+            let forces = dynamics.last_forces();
             let first = self.order == RkcOrder::First;
             // First order: against the trapezoidal rule, (y_n − y_{n+1}) + h/2 (F_n + F_{n+1}).
             let (ca, cb) = if first { (1.0, 0.5) } else { (0.8, 0.4) };
@@ -1588,14 +1705,26 @@ impl Stepper for AdaptiveRkc {
                 crate::mechanics::pool_for(dynamics.pool, n),
                 items,
                 |(c, (est, cell_error))| {
-                    let lo = c * PASS_CHUNK;
-                    for (k, (est, e)) in est.iter_mut().zip(cell_error.iter_mut()).enumerate() {
-                        let i = lo + k;
-                        let ((v0, w0), (v1, w1)) = (f0[i], f1[i]);
-                        let er = ca * (y0.pos[i] - state_now.pos[i]) + cb * h * (v0 + v1);
-                        let et = ca * (y0.theta[i] - state_now.theta[i]) + cb * h * (w0 + w1);
-                        *est = (er, et);
-                        *e = er.length() + 0.5 * et.abs() * y0.len[i];
+                    let (lo, m) = (c * PASS_CHUNK, est.len());
+                    let hi = lo + m;
+                    // Every slice cut to the range: no bounds checks.
+                    let cell_error = &mut cell_error[..m];
+                    let (f0, force, torque) =
+                        (&f0[lo..hi], &forces.force[lo..hi], &forces.torque[lo..hi]);
+                    let (pos, theta, len) = (
+                        &state_now.pos[lo..hi],
+                        &state_now.theta[lo..hi],
+                        &state_now.len[lo..hi],
+                    );
+                    let (y0_pos, y0_theta, y0_len) =
+                        (&y0.pos[lo..hi], &y0.theta[lo..hi], &y0.len[lo..hi]);
+                    for k in 0..m {
+                        let (v0, w0) = f0[k];
+                        let (v1, w1) = motion(force[k], torque[k], len[k], friction);
+                        let er = ca * (y0_pos[k] - pos[k]) + cb * h * (v0 + v1);
+                        let et = ca * (y0_theta[k] - theta[k]) + cb * h * (w0 + w1);
+                        est[k] = (er, et);
+                        cell_error[k] = er.length() + 0.5 * et.abs() * y0_len[k];
                     }
                 },
             );
@@ -2114,6 +2243,63 @@ mod tests {
             "{bound} {sigma}"
         );
         assert_eq!(serial, run(Some(&team)));
+    }
+
+    /// Adaptive-rkc1 steps whose passes write the rods of the states they
+    /// compute into the neighbour list (`RodWriter`) give the bits of steps
+    /// whose evaluations read every state back, and they do write them:
+    /// over a few steps of a colony of several passes' chunks, some with
+    /// cells listed again.
+    #[test]
+    fn rods_written_by_the_stages_give_the_steps_of_rods_read_back() {
+        // Rods of length 2 in rows, pressed a little together end to end
+        // and side by side, slightly turned: steps of several stages in
+        // which few cells move far.
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(23);
+        let mut start = CellState::default();
+        let (columns, rows) = (40, 2 * PASS_CHUNK / 40 + 9);
+        for k in 0..columns * rows {
+            let (c, r) = ((k % columns) as f64, (k / columns) as f64);
+            start.push(
+                Entity::from_raw_u32(k as u32 + 1).unwrap(),
+                DVec2::new(1.96 * c + 0.5 * (r % 2.0), 0.97 * r),
+                rng.random_range(-0.03..0.03),
+                2.0,
+                1e-3,
+                0,
+            );
+        }
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let team = Team::new(2);
+        let run = |refuse: bool| {
+            let mut list = NeighbourList::default();
+            list.refuse_writers = refuse;
+            let mut state = start.clone();
+            let mut forces = ContactForces::default();
+            let mut stepper = AdaptiveRkc::new(1e-2, 0.05, 1e-9, 0.1).with_order(RkcOrder::First);
+            let mut stages = Vec::new();
+            for _ in 0..10 {
+                list.forces(&state, &law, Some(&team), &mut forces).unwrap();
+                let mut dynamics =
+                    Dynamics::new(&physics, &law, Some(&team), &forces).with_list(&mut list);
+                let report = stepper.step(&mut state, &mut dynamics, 1.0).unwrap();
+                stages.push((report.dt.to_bits(), report.evaluations, report.rejected));
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let xy: Vec<f64> = state.pos.iter().flat_map(|p| [p.x, p.y]).collect();
+            let result = (stages, bits(&xy), bits(&state.theta), bits(&state.len));
+            (result, list.written, list.relisted)
+        };
+        let (read_back, written_then, _) = run(true);
+        let (written, written_now, relisted) = run(false);
+        assert_eq!(written_then, 0);
+        let evaluations: u32 = written.0.iter().map(|s| s.1).sum();
+        assert!(
+            written_now > 20 && relisted > 0,
+            "{written_now} of {evaluations} evaluations took written rods, {relisted} cells listed again"
+        );
+        assert_eq!(read_back, written);
     }
 
     #[derive(Default, Debug)]

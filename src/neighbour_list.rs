@@ -28,13 +28,27 @@
 //! becomes her own geometry, and the farthest her axis lies from the
 //! mother's reference axis is charged to her as slack: a rod is within the
 //! skin while its move plus its slack is at most `skin/2`.
+//!
+//! Every update reads the state twice, once to check it against the skin
+//! and once to fill the rods (their axes from the angles' sines and
+//! cosines) in the list's order. A stepper's stage computes the state the
+//! list is evaluated at next, so it can do both on the way, while the
+//! values are at hand ([`NeighbourList::rod_writer`]): each of the stage's
+//! chunks of cells writes its rods at their places in the list's order
+//! ([`RodChunk::write`]) and flags a cell past half the skin, and the update
+//! ([`NeighbourList::update_written`]) then reads nothing unless a chunk
+//! flagged one. The rods and the list end the same as a full update's, bit
+//! for bit.
 
 use crate::contact_batch::{PairBatch, on_widest};
 use crate::mechanics::{
     Contact, ContactForces, ContactLaw, KERNEL_CHUNK, Partners, for_each_contact_from,
     for_each_contact_in, pool_for,
 };
-use crate::neighbours::{CellState, GridError, NeighbourGrid, PREFETCH_MIN_CELLS, Rod, fill_rods};
+use crate::neighbours::{
+    CellState, GridError, NeighbourGrid, PREFETCH_MIN_CELLS, Rod, build_rods, fill_rods,
+    same_entities,
+};
 use crate::parallel::Team;
 use crate::parallel::{PASS_CHUNK, map_items};
 use bevy_ecs::prelude::*;
@@ -54,6 +68,9 @@ pub struct NeighbourList {
     /// Cells listed again on their own, without a rebuild, so far (see
     /// [`Self::update`]).
     pub relisted: u64,
+    /// Updates that found every rod already written, by the pass that
+    /// computed the state ([`Self::update_written`]), so far.
+    pub written: u64,
     /// Cells listed again since the last rebuild.
     moved_out: usize,
     /// Divisions noted for the next update (see [`Self::note_divisions`]).
@@ -87,6 +104,16 @@ pub struct NeighbourList {
     divided: Option<(u64, Vec<u32>)>,
     /// [`Self::vouch_same_cells`] was called for the next update.
     vouched: bool,
+    /// Changes of the packed order followed so far ([`Self::renumber`]):
+    /// with `version`, what a [`RodWriter`]'s rods were written for.
+    renumbers: u64,
+    /// A [`RodWriter`] has written rods since the last update: the rods
+    /// are no longer that update's until the next one fills them.
+    rods_dirty: bool,
+    /// Tests: [`Self::rod_writer`] refuses, as for a list that cannot take
+    /// written rods.
+    #[cfg(test)]
+    pub(crate) refuse_writers: bool,
 }
 
 /// The geometry of the cells at the last rebuild (or, for daughters, at
@@ -158,6 +185,7 @@ impl NeighbourList {
             rebuilds: 0,
             patched: 0,
             relisted: 0,
+            written: 0,
             moved_out: 0,
             pending: Vec::new(),
             appended: 0,
@@ -173,6 +201,10 @@ impl NeighbourList {
             scattered: false,
             divided: None,
             vouched: false,
+            renumbers: 0,
+            rods_dirty: false,
+            #[cfg(test)]
+            refuse_writers: false,
         }
     }
 
@@ -205,17 +237,22 @@ impl NeighbourList {
         // Whether the cells are the list's is decided chunk by chunk, in
         // the same pass (a comparison of every entity is not free).
         let same_count = self.entities.len() == n && self.reference.pos.len() == n;
+        let limit = 0.5 * self.skin * width;
         let starts = (0..n).step_by(PASS_CHUNK);
         let parts = map_items(pool_for(pool, n), starts, |lo| {
             let hi = (lo + PASS_CHUNK).min(n);
-            let same = same_count && (vouched || self.entities[lo..hi] == state.entity[lo..hi]);
+            let same = same_count
+                && (vouched || same_entities(&self.entities[lo..hi], &state.entity[lo..hi]));
             // Nearly always every value is finite and no cell is past the
             // limit: a branch-free pass in vector lanes says so, and only a
             // chunk where it does not runs the loop below, which finds the
             // cells.
-            if !(same && self.any_over_or_non_finite(state, width, lo..hi)
-                || !same && state.any_non_finite(lo..hi))
-            {
+            let flagged = |state: &CellState| {
+                let (pos, theta, len) =
+                    (&state.pos[lo..hi], &state.theta[lo..hi], &state.len[lo..hi]);
+                any_over_or_non_finite(&self.reference, lo, (pos, theta, len), limit, width)
+            };
+            if !(same && flagged(state) || !same && state.any_non_finite(lo..hi)) {
                 return Ok((same, Vec::new()));
             }
             let mut over = Vec::new();
@@ -241,51 +278,6 @@ impl NeighbourList {
         }
         over.truncate(MAX_RELISTED + 1);
         Ok(Verdict { same_cells, over })
-    }
-
-    /// Whether some cell of `range` has a non-finite value or moved past
-    /// half the skin: [`Self::check`]'s test, without branches.
-    #[inline(always)]
-    fn any_over_or_non_finite(
-        &self,
-        state: &CellState,
-        width: f64,
-        range: std::ops::Range<usize>,
-    ) -> bool {
-        let limit = 0.5 * self.skin * width;
-        let r = &self.reference;
-        let (pos, theta, len) = (
-            &state.pos[range.clone()],
-            &state.theta[range.clone()],
-            &state.len[range.clone()],
-        );
-        let (pos0, theta0, len0, slack) = (
-            &r.pos[range.clone()],
-            &r.theta[range.clone()],
-            &r.len[range.clone()],
-            &r.slack[range],
-        );
-        // Every slice cut to one length: no bounds checks, and the loop
-        // runs in the widest vector lanes.
-        on_widest(
-            #[inline(always)]
-            || {
-                let n = pos.len();
-                let (theta, len) = (&theta[..n], &len[..n]);
-                let (pos0, theta0, len0, slack) =
-                    (&pos0[..n], &theta0[..n], &len0[..n], &slack[..n]);
-                let mut flagged = false;
-                for i in 0..n {
-                    let l = len[i];
-                    let moved =
-                        axis_move((pos[i], theta[i], l), (pos0[i], theta0[i], len0[i]), width);
-                    // A non-finite value makes `moved` NaN or infinite,
-                    // except a NaN length, which `max` drops.
-                    flagged |= (moved + slack[i] > limit) | moved.is_nan() | !l.is_finite();
-                }
-                flagged
-            },
-        )
     }
 
     /// Rebuild the list for `state`.
@@ -403,6 +395,30 @@ impl NeighbourList {
         pool: Option<&Team>,
         changed: Option<&[usize]>,
     ) -> Result<(), GridError> {
+        self.update_with(state, width, pool, changed, None)
+    }
+
+    /// [`Self::update_known`] (with `changed`) or [`Self::update_written`]
+    /// (with `written`).
+    fn update_with(
+        &mut self,
+        state: &CellState,
+        width: f64,
+        pool: Option<&Team>,
+        changed: Option<&[usize]>,
+        written: Option<Written>,
+    ) -> Result<(), GridError> {
+        // Rods written for `state` by chunks that found its cells to be the
+        // list's, for the list as it is: they stand unless the list is
+        // rebuilt (a cell listed again keeps its place in the sorted order).
+        let stamp = RodStamp {
+            version: self.version,
+            renumbers: self.renumbers,
+            cells: state.len(),
+            width,
+        };
+        let written =
+            written.filter(|w| w.same_cells && w.stamp == stamp && self.pending.is_empty());
         self.divided = None;
         let version = self.version;
         let old = self.entities.len();
@@ -416,14 +432,24 @@ impl NeighbourList {
                     && self.reference.pos.len() == old
                     && c.windows(2).all(|w| w[0] < w[1])
                     && c.last().is_none_or(|&i| i < old)
+                    && !self.rods_dirty
             })
-            .map(|c| c.iter().copied().chain(old..n).collect());
-        let vouched = std::mem::take(&mut self.vouched);
+            .map(|c| c.iter().copied().chain(old..n).collect())
+            .filter(|_| written.is_none());
+        // Written chunks vouch for the cells, and for a state within the
+        // skin when none flagged a cell.
+        let vouched = std::mem::take(&mut self.vouched) || written.is_some();
         let check = |list: &Self, vouched| match &known {
             Some(cells) => list.check_cells(state, width, cells),
             None => list.check(state, width, pool, vouched),
         };
-        let mut verdict = check(self, vouched)?;
+        let mut verdict = match &written {
+            Some(w) if !w.flagged => Verdict {
+                same_cells: true,
+                over: Vec::new(),
+            },
+            _ => check(self, vouched)?,
+        };
         let pending = std::mem::take(&mut self.pending);
         let mut divided = Some(Vec::new());
         let mut rebuilt = false;
@@ -454,25 +480,25 @@ impl NeighbourList {
         }
         self.rods
             .resize(n, Rod::new(glam::DVec2::ZERO, 0.0, width, width));
-        match known.filter(|_| !rebuilt) {
+        if written.is_some() && !rebuilt {
+            self.written += 1;
+        } else if let Some(cells) = known.filter(|_| !rebuilt) {
             // The other rods are the last update's, at the same values.
-            Some(cells) => {
-                for i in cells {
-                    let k = self.rank[i] as usize;
-                    self.rods[k] = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
-                }
+            for i in cells {
+                let k = self.rank[i] as usize;
+                self.rods[k] = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
             }
-            None => {
-                let (source, ahead) = (&self.source, self.scattered && n >= PREFETCH_MIN_CELLS);
-                let items = self
-                    .rods
-                    .chunks_mut(PASS_CHUNK)
-                    .zip(source.chunks(PASS_CHUNK));
-                map_items(pool_for(pool, n), items, |(rods, source)| {
-                    fill_rods(rods, |k| source[k] as usize, state, width, ahead);
-                });
-            }
+        } else {
+            let (source, ahead) = (&self.source, self.scattered && n >= PREFETCH_MIN_CELLS);
+            let items = self
+                .rods
+                .chunks_mut(PASS_CHUNK)
+                .zip(source.chunks(PASS_CHUNK));
+            map_items(pool_for(pool, n), items, |(rods, source)| {
+                fill_rods(rods, |k| source[k] as usize, state, width, ahead);
+            });
         }
+        self.rods_dirty = false;
         self.divided = divided.map(|touched| (version, touched));
         Ok(())
     }
@@ -736,7 +762,7 @@ impl NeighbourList {
             || n != old + added
             || self.appended + added > max_appended(n)
             || self.reference.pos.len() != old
-            || state.entity[..old] != self.entities[..]
+            || !same_entities(&state.entity[..old], &self.entities)
             || divisions
                 .iter()
                 .zip(&state.entity[old..])
@@ -850,6 +876,7 @@ impl NeighbourList {
             n == self.entities.len() && n == state.len() && self.pending.is_empty(),
             "renumber: the list is not the state's"
         );
+        self.renumbers += 1;
         let old_of_new = crate::mechanics::ranks_of(new_of_old);
         fn permute<T: Copy>(v: &mut Vec<T>, old_of_new: &[u32]) {
             *v = old_of_new.iter().map(|&i| v[i as usize]).collect();
@@ -865,6 +892,78 @@ impl NeighbourList {
         }
         self.rank = crate::mechanics::ranks_of(&self.source);
         self.scattered = scattered(&self.source);
+    }
+
+    /// A writer of the rods of the state the list is updated for next, to
+    /// be handed to the pass that computes that state (a stepper's stage),
+    /// chunk by chunk of [`PASS_CHUNK`] cells ([`RodWriter::into_chunks`]):
+    /// each chunk writes its cells' rods in the list's order and checks
+    /// them against the skin while their values are at hand, and
+    /// [`Self::update_written`] then has nothing left to read. `None`
+    /// when the list does not hold `n` cells or has divisions to take in
+    /// (then update as usual).
+    pub fn rod_writer(&mut self, n: usize, width: f64) -> Option<RodWriter<'_>> {
+        let holds = self.pending.is_empty()
+            && self.rods.len() == n
+            && self.rank.len() == n
+            && self.entities.len() == n
+            && self.reference.pos.len() == n;
+        #[cfg(test)]
+        let holds = holds && !self.refuse_writers;
+        if !holds {
+            return None;
+        }
+        self.rods_dirty = true;
+        let stamp = RodStamp {
+            version: self.version,
+            renumbers: self.renumbers,
+            cells: n,
+            width,
+        };
+        Some(RodWriter {
+            rods: self.rods.as_mut_ptr(),
+            rank: &self.rank,
+            entities: &self.entities,
+            reference: &self.reference,
+            limit: 0.5 * self.skin * width,
+            stamp,
+            _rods: std::marker::PhantomData,
+        })
+    }
+
+    /// [`Self::update_on`] for a state whose rods a [`RodWriter`] of this
+    /// list wrote (`written`, sealed by [`RodStamp::seal`]) from its
+    /// values. When every chunk wrote its cells and found them the list's,
+    /// and the list has not changed since the writer was made, the rods
+    /// are the ones the update would fill: nothing is read unless a chunk
+    /// found a cell past half the skin (or a non-finite value), and then
+    /// only the check runs, and the cells are listed again as usual; the
+    /// rods are filled again only if the list is rebuilt. Otherwise it is
+    /// [`Self::update_on`]. Either way the list and its rods end as
+    /// [`Self::update_on`] leaves them.
+    pub fn update_written(
+        &mut self,
+        state: &CellState,
+        width: f64,
+        pool: Option<&Team>,
+        written: Option<Written>,
+    ) -> Result<(), GridError> {
+        self.update_with(state, width, pool, None, written)
+    }
+
+    /// [`Self::forces`] for a state whose rods `written` are
+    /// ([`Self::update_written`]).
+    pub fn forces_written(
+        &mut self,
+        state: &CellState,
+        law: &ContactLaw,
+        pool: Option<&Team>,
+        written: Option<Written>,
+        out: &mut ContactForces,
+    ) -> Result<(), GridError> {
+        self.update_written(state, law.width, pool, written)?;
+        self.evaluate(law, pool, out);
+        Ok(())
     }
 
     /// Listed pairs.
@@ -901,6 +1000,9 @@ impl NeighbourList {
         let Some((version, touched)) = &self.divided else {
             return false;
         };
+        if self.rods_dirty {
+            return false;
+        }
         // `out` is this list's last evaluation, before the divisions.
         if out.list_version != Some(*version) {
             return false;
@@ -921,6 +1023,7 @@ impl NeighbourList {
 
     /// Contact forces of the state of the last [`Self::update`] into `out`.
     pub fn evaluate(&self, law: &ContactLaw, pool: Option<&Team>, out: &mut ContactForces) {
+        assert!(!self.rods_dirty, "the rods are not the last update's");
         out.compute_with(&self.rods, &self.rank, self.partners_list(), law, pool);
         out.list_version = Some(self.version);
     }
@@ -1035,6 +1138,155 @@ impl NeighbourList {
     }
 }
 
+/// What a [`RodWriter`]'s rods were written for: the list as it was (its
+/// version and packed order), the number of cells and the width.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RodStamp {
+    version: u64,
+    renumbers: u64,
+    cells: usize,
+    width: f64,
+}
+
+/// The rods of a state written into the list by the pass that computed the
+/// state ([`NeighbourList::rod_writer`]), split into the pass's chunks.
+pub struct RodWriter<'a> {
+    /// The list's rods, `rank.len()` of them, written through this pointer
+    /// at `rank[i]` by the chunk of cell `i` only.
+    rods: *mut Rod,
+    rank: &'a [u32],
+    entities: &'a [Entity],
+    reference: &'a Reference,
+    limit: f64,
+    stamp: RodStamp,
+    _rods: std::marker::PhantomData<&'a mut [Rod]>,
+}
+
+impl<'a> RodWriter<'a> {
+    /// The writer's chunks, one for each [`PASS_CHUNK`] cells of the packed
+    /// order in order (cells `c·PASS_CHUNK..`), each to write its own
+    /// cells' rods once, and the stamp that seals their results.
+    pub fn into_chunks(self) -> (RodStamp, Vec<RodChunk<'a>>) {
+        let n = self.rank.len();
+        let chunks = (0..n.div_ceil(PASS_CHUNK))
+            .map(|c| {
+                let lo = c * PASS_CHUNK;
+                RodChunk {
+                    rods: self.rods,
+                    cells: n,
+                    lo,
+                    rank: &self.rank[lo..(lo + PASS_CHUNK).min(n)],
+                    entities: self.entities,
+                    reference: self.reference,
+                    limit: self.limit,
+                    width: self.stamp.width,
+                }
+            })
+            .collect();
+        (self.stamp, chunks)
+    }
+}
+
+/// One chunk of a [`RodWriter`]: the rods of its cells, written once.
+pub struct RodChunk<'a> {
+    rods: *mut Rod,
+    cells: usize,
+    lo: usize,
+    rank: &'a [u32],
+    entities: &'a [Entity],
+    reference: &'a Reference,
+    limit: f64,
+    width: f64,
+}
+
+// SAFETY: a chunk writes only the rods at the ranks of its own cells, and
+// no two chunks of a writer share a cell; the ranks are a permutation (the
+// inverse of the list's sorted order), so no two chunks share a rod. The
+// writer borrows the list mutably for as long as any chunk lives.
+unsafe impl Send for RodChunk<'_> {}
+
+/// A [`RodChunk`]'s result: whether its cells were the list's, finite and
+/// within the skin.
+#[derive(Debug, Clone, Copy)]
+pub struct ChunkWritten {
+    lo: usize,
+    same_cells: bool,
+    flagged: bool,
+}
+
+impl RodChunk<'_> {
+    /// Write the rods of this chunk's cells from their values in the state
+    /// the list will be updated for (`entity`, `pos`, `theta`, `len`:
+    /// one per cell of the chunk, in packed order), and check them as the
+    /// update would.
+    pub fn write(
+        self,
+        entity: &[Entity],
+        pos: &[glam::DVec2],
+        theta: &[f64],
+        len: &[f64],
+    ) -> ChunkWritten {
+        let (lo, m) = (self.lo, self.rank.len());
+        assert!(
+            entity.len() == m && pos.len() == m && theta.len() == m && len.len() == m,
+            "a chunk's values are its cells'"
+        );
+        let same = same_entities(entity, &self.entities[lo..lo + m]);
+        let flagged = any_over_or_non_finite(
+            self.reference,
+            lo,
+            (pos, theta, len),
+            self.limit,
+            self.width,
+        );
+        let (rods, cells, rank) = (self.rods, self.cells, self.rank);
+        build_rods(pos, theta, len, self.width, |j, rod| {
+            let k = rank[j] as usize;
+            assert!(k < cells);
+            // SAFETY: `k` is in bounds, and no other chunk writes rod `k`
+            // (see `RodChunk`'s `Send`); the list is borrowed mutably by
+            // the writer, so nothing reads it meanwhile.
+            unsafe { rods.add(k).write(rod) };
+        });
+        ChunkWritten {
+            lo,
+            same_cells: same,
+            flagged,
+        }
+    }
+}
+
+/// The sealed results of every chunk of a [`RodWriter`], for
+/// [`NeighbourList::update_written`].
+#[derive(Debug)]
+pub struct Written {
+    stamp: RodStamp,
+    /// Every chunk wrote its cells, each found them the list's.
+    same_cells: bool,
+    /// Some chunk found a cell with a non-finite value or past half the
+    /// skin.
+    flagged: bool,
+}
+
+impl RodStamp {
+    /// Seal the chunks' results: clean when every chunk of the writer wrote
+    /// its cells (each once, in order) and found them clean.
+    pub fn seal(self, parts: impl IntoIterator<Item = ChunkWritten>) -> Written {
+        let (mut expected, mut same_cells, mut flagged) = (0, true, false);
+        for part in parts {
+            same_cells &= part.same_cells && part.lo == expected;
+            flagged |= part.flagged;
+            expected += PASS_CHUNK;
+        }
+        same_cells &= expected == self.cells.div_ceil(PASS_CHUNK) * PASS_CHUNK;
+        Written {
+            stamp: self,
+            same_cells,
+            flagged,
+        }
+    }
+}
+
 /// How far, at most, a point of the axis of a rod at `now` (centre, angle,
 /// length) lies from the axis at `reference`: `|Δr| + |Δθ| max(h, h₀) +
 /// |h − h₀|`, with the axis' half-lengths `h = max(l − d, 0)/2` (the list's
@@ -1045,6 +1297,45 @@ fn axis_move(now: (glam::DVec2, f64, f64), reference: (glam::DVec2, f64, f64), w
     let h = 0.5 * (l - width).max(0.0);
     let h0 = 0.5 * (l0 - width).max(0.0);
     (p - p0).length() + (th - th0).abs() * h.max(h0) + (h - h0).abs()
+}
+
+/// Whether some cell `lo + k` with the values `pos[k]`, `theta[k]`,
+/// `len[k]` has a non-finite value or an axis that moved, with its slack,
+/// more than `limit` from its reference in `r`: the list's check of a range
+/// of cells ([`NeighbourList::check`], [`RodChunk::write`]) without
+/// branches, in vector lanes.
+#[inline(always)]
+fn any_over_or_non_finite(
+    r: &Reference,
+    lo: usize,
+    (pos, theta, len): (&[glam::DVec2], &[f64], &[f64]),
+    limit: f64,
+    width: f64,
+) -> bool {
+    let n = pos.len();
+    let (pos0, theta0, len0, slack) = (
+        &r.pos[lo..lo + n],
+        &r.theta[lo..lo + n],
+        &r.len[lo..lo + n],
+        &r.slack[lo..lo + n],
+    );
+    // Every slice cut to one length: no bounds checks, and the loop runs in
+    // the widest vector lanes.
+    on_widest(
+        #[inline(always)]
+        || {
+            let (theta, len) = (&theta[..n], &len[..n]);
+            let mut flagged = false;
+            for i in 0..n {
+                let l = len[i];
+                let moved = axis_move((pos[i], theta[i], l), (pos0[i], theta0[i], len0[i]), width);
+                // A non-finite value makes `moved` NaN or infinite, except
+                // a NaN length, which `max` drops.
+                flagged |= (moved + slack[i] > limit) | moved.is_nan() | !l.is_finite();
+            }
+            flagged
+        },
+    )
 }
 
 /// Distance from `p` to `rod`'s axis segment.
@@ -1692,6 +1983,141 @@ mod tests {
         state.entity[7] = Entity::from_raw_u32(1000).unwrap();
         list.forces(&state, &law, None, &mut out).unwrap();
         assert_eq!(list.rebuilds, 3);
+    }
+
+    /// `n` cells spread over a square of side `side`.
+    fn spread(seed: u64, n: usize, side: f64) -> CellState {
+        let mut s = cluster(seed, n);
+        for p in &mut s.pos {
+            *p *= side / 30.0;
+        }
+        s
+    }
+
+    /// The rods of `state` written by a pass, chunk by chunk, with the
+    /// chunks `skip` leaves out: what the update is given.
+    fn write_rods(list: &mut NeighbourList, state: &CellState, skip: Option<usize>) -> Written {
+        let writer = list.rod_writer(state.len(), 1.0).expect("a writer");
+        let (stamp, chunks) = writer.into_chunks();
+        let parts = chunks
+            .into_iter()
+            .enumerate()
+            .filter(|&(c, _)| Some(c) != skip)
+            .map(|(c, chunk)| {
+                let (lo, hi) = (c * PASS_CHUNK, ((c + 1) * PASS_CHUNK).min(state.len()));
+                chunk.write(
+                    &state.entity[lo..hi],
+                    &state.pos[lo..hi],
+                    &state.theta[lo..hi],
+                    &state.len[lo..hi],
+                )
+            })
+            .collect::<Vec<_>>();
+        stamp.seal(parts)
+    }
+
+    /// Rods written by the pass that computed a state leave the list, its
+    /// rods and its forces exactly as a full update of that state does;
+    /// whatever the writer could not vouch for (a cell past half the
+    /// skin, a non-finite value, a chunk left out, a list changed since)
+    /// is a full update; and rods written but not taken in are never
+    /// taken for the last update's.
+    #[test]
+    fn rods_written_by_the_pass_that_computed_a_state_are_the_updates_own() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let team = Team::new(2);
+        let start = spread(8, 5000, 140.0);
+        let mut list = NeighbourList::new(0.2);
+        list.update(&start, 1.0).unwrap();
+        let moved = |by: f64, cell: Option<(usize, f64)>| {
+            let mut s = start.clone();
+            for i in 0..s.len() {
+                let dir = i as f64;
+                s.pos[i] += by * DVec2::new(dir.cos(), dir.sin());
+                s.theta[i] += 0.1 * by;
+                s.len[i] += 1e-3;
+            }
+            if let Some((i, far)) = cell {
+                s.pos[i].x += far;
+            }
+            s
+        };
+        // What a full update leaves, and its forces.
+        let full = |list: &NeighbourList, state: &CellState| {
+            let mut list = list.clone();
+            list.update_on(state, 1.0, Some(&team)).unwrap();
+            let mut out = ContactForces::default();
+            list.evaluate(&law, Some(&team), &mut out);
+            (list, out)
+        };
+        let same = |list: &NeighbourList, (want, want_forces): &(NeighbourList, ContactForces)| {
+            assert_eq!(list.rods, want.rods);
+            assert_eq!(list.partners, want.partners);
+            assert_eq!(list.source, want.source);
+            assert_eq!(list.reference.pos, want.reference.pos);
+            let mut out = ContactForces::default();
+            list.evaluate(&law, Some(&team), &mut out);
+            assert_eq!(out.force, want_forces.force);
+            assert_eq!(out.torque, want_forces.torque);
+        };
+        // Small moves in every cell: taken in as written.
+        let state = moved(0.02, None);
+        let want = full(&list, &state);
+        let written = write_rods(&mut list, &state, None);
+        list.update_written(&state, 1.0, Some(&team), Some(written))
+            .unwrap();
+        assert_eq!((list.written, list.rebuilds, list.relisted), (1, 1, 0));
+        same(&list, &want);
+        // One cell past half the skin: listed again, as a full update
+        // does, and the written rods stand (its place in the list's order
+        // is kept).
+        let state = moved(0.03, Some((4321, 0.3)));
+        let want = full(&list, &state);
+        let written = write_rods(&mut list, &state, None);
+        list.update_written(&state, 1.0, Some(&team), Some(written))
+            .unwrap();
+        assert_eq!((list.written, list.rebuilds, list.relisted), (2, 1, 1));
+        same(&list, &want);
+        // A chunk left out: a full update.
+        let state = moved(0.035, Some((4321, 0.3)));
+        let want = full(&list, &state);
+        let written = write_rods(&mut list, &state, Some(1));
+        list.update_written(&state, 1.0, Some(&team), Some(written))
+            .unwrap();
+        assert_eq!(list.written, 2);
+        same(&list, &want);
+        // Rods written for a state, then a rebuild: the stamp no longer
+        // holds.
+        let state = moved(0.04, Some((4321, 0.3)));
+        let written = write_rods(&mut list, &state, None);
+        list.rebuild(&state, 1.0).unwrap();
+        let want = full(&list, &state);
+        list.update_written(&state, 1.0, Some(&team), Some(written))
+            .unwrap();
+        assert_eq!(list.written, 2);
+        same(&list, &want);
+        // Rods written for a state that is not evaluated, then an update
+        // told that nothing changed since the last one: the rods are
+        // filled again, not taken for that update's.
+        let last = state.clone();
+        let want = full(&list, &last);
+        let _ = write_rods(&mut list, &moved(0.045, Some((4321, 0.3))), None);
+        list.update_known(&last, 1.0, Some(&team), Some(&[]))
+            .unwrap();
+        same(&list, &want);
+        // A non-finite value: the full update's error.
+        let mut state = moved(0.05, Some((4321, 0.3)));
+        state.theta[3000] = f64::NAN;
+        let error = full_error(&list, &state);
+        let written = write_rods(&mut list, &state, None);
+        assert_eq!(
+            list.update_written(&state, 1.0, Some(&team), Some(written)),
+            Err(error)
+        );
+    }
+
+    fn full_error(list: &NeighbourList, state: &CellState) -> GridError {
+        list.clone().update(state, 1.0).unwrap_err()
     }
 
     /// New pairs merged into the list's segments in place are where a

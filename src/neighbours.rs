@@ -247,6 +247,21 @@ impl Rod {
 /// and at 10⁵ cells 8 % off the kernel's (BENCHMARKS.md, "Session 13").
 pub const PREFETCH_MIN_CELLS: usize = 16_384;
 
+/// Whether `a` and `b` hold the same entities in the same order: `a == b`,
+/// without the element loop's early exit, so it runs in vector lanes
+/// (the slices' `==` compares one entity at a time, a branch each; over a
+/// colony's cells at every check that cost a percent of a step).
+#[inline]
+pub fn same_entities(a: &[Entity], b: &[Entity]) -> bool {
+    a.len() == b.len()
+        && a.chunks(256).zip(b.chunks(256)).all(|(a, b)| {
+            a.iter()
+                .zip(b)
+                .fold(0u64, |diff, (x, y)| diff | (x.to_bits() ^ y.to_bits()))
+                == 0
+        })
+}
+
 /// Ask the processor to fetch `x` (both cache lines when it straddles two)
 /// into cache ahead of its use. A hint: it reads nothing, cannot fault, and
 /// no result depends on it. Elsewhere than on x86-64 it does nothing.
@@ -283,7 +298,7 @@ pub fn fill_rods(
     const BATCH: usize = 256;
     /// Cells ahead whose angle, position and length are fetched.
     const AHEAD: usize = 16;
-    let (mut theta, mut sin, mut cos) = ([0.0; BATCH], [0.0; BATCH], [0.0; BATCH]);
+    let mut theta = [0.0; BATCH];
     let (mut pos, mut len) = ([DVec2::ZERO; BATCH], [0.0; BATCH]);
     for (b, rods) in rods.chunks_mut(BATCH).enumerate() {
         let m = rods.len();
@@ -301,10 +316,40 @@ pub fn fill_rods(
             pos[j] = state.pos[i];
             len[j] = state.len[i];
         }
-        crate::trig::sin_cos_slice(&theta[..m], &mut sin[..m], &mut cos[..m]);
-        let (pos, len, sin, cos) = (&pos[..m], &len[..m], &sin[..m], &cos[..m]);
-        for (j, rod) in rods.iter_mut().enumerate() {
-            *rod = Rod::with_axis(pos[j], DVec2::new(cos[j], sin[j]), len[j], width);
+        build_rods(&pos[..m], &theta[..m], &len[..m], width, |j, rod| {
+            rods[j] = rod
+        });
+    }
+}
+
+/// `put(j, Rod::new(pos[j], theta[j], len[j], width))` for every `j` in
+/// order (the slices have equal lengths), bit for bit, with the axes'
+/// sines and cosines computed a batch at a time in vector lanes
+/// ([`crate::trig::sin_cos_slice`]): [`fill_rods`]'s rods, for cells whose
+/// values lie in contiguous slices already (a pass that has just computed
+/// them, see [`crate::neighbour_list::RodWriter`]).
+#[inline]
+pub fn build_rods(
+    pos: &[DVec2],
+    theta: &[f64],
+    len: &[f64],
+    width: f64,
+    mut put: impl FnMut(usize, Rod),
+) {
+    const BATCH: usize = 256;
+    let n = pos.len();
+    assert!(theta.len() == n && len.len() == n);
+    let (mut sin, mut cos) = ([0.0; BATCH], [0.0; BATCH]);
+    for start in (0..n).step_by(BATCH) {
+        let m = BATCH.min(n - start);
+        crate::trig::sin_cos_slice(&theta[start..start + m], &mut sin[..m], &mut cos[..m]);
+        let (pos, len) = (&pos[start..start + m], &len[start..start + m]);
+        let (sin, cos) = (&sin[..m], &cos[..m]);
+        for j in 0..m {
+            put(
+                start + j,
+                Rod::with_axis(pos[j], DVec2::new(cos[j], sin[j]), len[j], width),
+            );
         }
     }
 }
