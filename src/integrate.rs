@@ -1084,7 +1084,9 @@ impl RkcStages {
                     f0,
                     lo,
                 );
-                rods.map(|rods| rods.write(two.entity, two.pos, two.theta, two.len))
+                // The list's last update was at this step's last stage,
+                // whose cells these are.
+                rods.map(|rods| rods.write_same_cells(two.entity, two.pos, two.theta, two.len))
             });
             written = stamp.map(|stamp| stamp.seal(parts.into_iter().flatten()));
             std::mem::swap(prev, prev2);
@@ -1122,7 +1124,12 @@ impl RkcStages {
                     })
                 },
             );
-            let rods = rods.map(|rods| rods.write(cells.entity, cells.pos, cells.theta, cells.len));
+            // With two stages or more the list's last update was at one of
+            // this step's stages, whose cells these are.
+            let rods = rods.map(|rods| match s {
+                1 => rods.write(cells.entity, cells.pos, cells.theta, cells.len),
+                _ => rods.write_same_cells(cells.entity, cells.pos, cells.theta, cells.len),
+            });
             (moved, rods)
         });
         let max_move = parts.iter().map(|p| p.0).fold(0.0, f64::max);

@@ -1226,12 +1226,44 @@ impl RodChunk<'_> {
         theta: &[f64],
         len: &[f64],
     ) -> ChunkWritten {
+        self.write_cells(entity, false, pos, theta, len)
+    }
+
+    /// [`Self::write`] for cells the caller vouches are those of the state
+    /// of the list's last update, in the same order (as a stepper knows
+    /// between the evaluations of one step, whose states all hold the
+    /// cells of its start): the entities are compared only in debug and
+    /// test builds, where a wrong voucher panics.
+    pub fn write_same_cells(
+        self,
+        entity: &[Entity],
+        pos: &[glam::DVec2],
+        theta: &[f64],
+        len: &[f64],
+    ) -> ChunkWritten {
+        self.write_cells(entity, true, pos, theta, len)
+    }
+
+    fn write_cells(
+        self,
+        entity: &[Entity],
+        vouched: bool,
+        pos: &[glam::DVec2],
+        theta: &[f64],
+        len: &[f64],
+    ) -> ChunkWritten {
         let (lo, m) = (self.lo, self.rank.len());
         assert!(
             entity.len() == m && pos.len() == m && theta.len() == m && len.len() == m,
             "a chunk's values are its cells'"
         );
-        let same = same_entities(entity, &self.entities[lo..lo + m]);
+        let same = if vouched && !cfg!(any(test, debug_assertions)) {
+            true
+        } else {
+            let same = same_entities(entity, &self.entities[lo..lo + m]);
+            assert!(same || !vouched, "the cells vouched for are the list's");
+            same
+        };
         let flagged = any_over_or_non_finite(
             self.reference,
             lo,
