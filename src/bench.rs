@@ -241,6 +241,10 @@ pub struct BenchRow {
     /// What the caches held at each timed step's start ([`Caches`]):
     /// `warm` or `cold`.
     pub caches: &'static str,
+    /// With `bench --speedup` on more than one thread: the row's
+    /// cell-steps per second over those of one thread on the same colony,
+    /// timed in blocks between the row's steps ([`OneThread`]).
+    pub speedup: Option<f64>,
 }
 
 fn scenario_text(division_time: f64, stepper: &str, extra: &str, guard: &str) -> String {
@@ -344,12 +348,14 @@ fn grow_colonies_with(
 /// `cells` on `threads` threads, with the cells kept in the neighbour
 /// list's order (`spatial`, the default of a run) or in spawn order, and
 /// each step finding the caches as the last one left them or emptied
-/// ([`Caches`]).
+/// ([`Caches`]). With `speedup` and more than one thread, blocks of steps
+/// on one thread alternate with the row's own on the same colony
+/// ([`OneThread`]), for [`BenchRow::speedup`].
 pub fn time_steps(
     colony: &Colony,
     stepper: &crate::scenario::StepperSpec,
     threads: usize,
-    (spatial, caches): (bool, Caches),
+    (spatial, caches, speedup): (bool, Caches, bool),
     (min_steps, min_seconds): (u64, f64),
 ) -> Result<BenchRow, RunError> {
     let text = scenario_text(
@@ -384,6 +390,7 @@ pub fn time_steps(
     let mut cell_evaluations = 0.0;
     let mut wall = 0.0;
     let mut kernel = KernelTimer::default();
+    let mut one = (speedup && threads > 1).then(OneThread::default);
     let cells_start = world.resource::<CellCount>().0;
     while steps < min_steps || start.elapsed().as_secs_f64() < min_seconds {
         let cells = world.resource::<CellCount>().0;
@@ -400,12 +407,16 @@ pub fn time_steps(
         cell_evaluations += (evaluations as f64) * cells as f64;
         if steps % KERNEL_BLOCK == 0 {
             kernel.time(world, KERNEL_BLOCK, evictor.as_mut());
+            if let Some(one) = &mut one {
+                one.time(world, KERNEL_BLOCK, evictor.as_mut());
+            }
         }
     }
     if kernel.evaluations == 0 {
         kernel.time(world, KERNEL_BLOCK, evictor.as_mut());
     }
-    let mean_dt = (world.resource::<SimClock>().t - t_start) / steps.max(1) as f64;
+    let one = one.unwrap_or_default();
+    let mean_dt = (world.resource::<SimClock>().t - t_start - one.time) / steps.max(1) as f64;
     if let Some(e) = world.resource::<crate::growth::SimFailure>().0.clone() {
         return Err(RunError::Simulation(e));
     }
@@ -446,8 +457,8 @@ pub fn time_steps(
     let (rebuilds, relisted) = {
         let list = world.resource::<crate::neighbour_list::NeighbourList>();
         (
-            list.rebuilds - rebuilds_before,
-            list.relisted - relisted_before,
+            list.rebuilds - rebuilds_before - one.rebuilds,
+            list.relisted - relisted_before - one.relisted,
         )
     };
     let mut buf = Vec::new();
@@ -488,8 +499,12 @@ pub fn time_steps(
         full_over_kernel: full_over_kernel(wall, kernel.per_cell(), cell_evaluations),
         mean_dt,
         cell_order: if spatial { "spatial" } else { "spawn" },
-        reorders: world.resource::<crate::order::CellOrder>().reorders - reorders_before,
+        reorders: world.resource::<crate::order::CellOrder>().reorders
+            - reorders_before
+            - one.reorders,
         caches: caches.name(),
+        speedup: (one.wall > 0.0)
+            .then(|| (cell_steps as f64 / wall) / (one.cell_steps as f64 / one.wall)),
     })
 }
 
@@ -549,6 +564,64 @@ impl KernelTimer {
     /// Seconds per cell evaluation.
     fn per_cell(&self) -> f64 {
         self.spent / self.cell_evaluations.max(1.0)
+    }
+}
+
+/// Steps on one thread timed in blocks between a row's own on more
+/// threads: the row's colony stepped on, with the world's [`Workers`]
+/// swapped for one thread's for the block (a run's results do not depend on
+/// its threads, so the row's steps go on from where these left the
+/// colony). Everything the row reports but the speed-up leaves these steps
+/// out: the stage times are put back after each block, and the rebuilds,
+/// relists, reorders and simulated time they took are subtracted.
+///
+/// [`Workers`]: crate::engine::Workers
+#[derive(Default)]
+struct OneThread {
+    /// Wall seconds of the steps.
+    wall: f64,
+    /// Their cells summed over the steps.
+    cell_steps: u64,
+    /// Simulated time they advanced.
+    time: f64,
+    rebuilds: u64,
+    relisted: u64,
+    reorders: u64,
+}
+
+impl OneThread {
+    /// Time `steps` more steps on one thread.
+    fn time(&mut self, world: &mut World, steps: u64, mut evictor: Option<&mut Evictor>) {
+        use crate::engine::Workers;
+        let mut workers = Workers::new(1);
+        std::mem::swap(&mut *world.resource_mut::<Workers>(), &mut workers);
+        let times = world.resource::<StageTimes>().clone();
+        let t = world.resource::<SimClock>().t;
+        let counts = |world: &World| {
+            let list = world.resource::<crate::neighbour_list::NeighbourList>();
+            let reorders = world.resource::<crate::order::CellOrder>().reorders;
+            (list.rebuilds, list.relisted, reorders)
+        };
+        let before = counts(world);
+        for _ in 0..steps {
+            if world.resource::<crate::growth::SimFailure>().0.is_some() {
+                break;
+            }
+            self.cell_steps += world.resource::<CellCount>().0 as u64;
+            if let Some(e) = evictor.as_deref_mut() {
+                e.run(None);
+            }
+            let step = Instant::now();
+            world.run_schedule(SimStep);
+            self.wall += step.elapsed().as_secs_f64();
+        }
+        let after = counts(world);
+        self.rebuilds += after.0 - before.0;
+        self.relisted += after.1 - before.1;
+        self.reorders += after.2 - before.2;
+        self.time += world.resource::<SimClock>().t - t;
+        *world.resource_mut::<StageTimes>() = times;
+        std::mem::swap(&mut *world.resource_mut::<Workers>(), &mut workers);
     }
 }
 
@@ -668,14 +741,14 @@ fn cache_size(text: &str) -> Option<usize> {
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches,cells_start";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches,cells_start,speedup";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{},{},{}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -702,7 +775,8 @@ impl BenchRow {
             self.cell_order,
             self.reorders,
             self.caches,
-            self.cells_start
+            self.cells_start,
+            self.speedup.map_or(String::new(), |x| format!("{x:.3}"))
         )
     }
 }

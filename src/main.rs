@@ -127,6 +127,14 @@ enum Command {
         /// without the small colonies' advantage of fitting in cache.
         #[arg(long, value_delimiter = ',', default_value = "warm")]
         caches: Vec<CachesArg>,
+        /// With more than one thread: also time the same colony on one
+        /// thread, in blocks of steps between the row's own, and write the
+        /// row's cell-steps per second over those in `speedup` (both timed
+        /// through the same seconds of a shared machine, as
+        /// `full_over_kernel` is). The row's own steps get about a quarter
+        /// of --min-seconds on two threads.
+        #[arg(long)]
+        speedup: bool,
     },
     /// Run a sweep: every member of a sweep file (a base scenario, the
     /// settings to vary and the seeds), here or as a Slurm job array.
@@ -539,13 +547,14 @@ fn main() -> ExitCode {
             tile,
             cell_order,
             caches,
+            speedup,
         }) => bench(
             cells,
             threads,
             (*min_steps, *min_seconds),
             steppers,
             (from.as_deref(), *tile),
-            (cell_order, caches),
+            (cell_order, caches, *speedup),
             cli.quiet,
         ),
         Some(Command::Sweep(args)) => sweep(args, cli.quiet),
@@ -729,7 +738,7 @@ fn bench(
     (min_steps, min_seconds): (u64, f64),
     steppers: &[String],
     (from, tile): (Option<&std::path::Path>, bool),
-    (orders, caches): (&[CellOrderArg], &[CachesArg]),
+    (orders, caches, speedup): (&[CellOrderArg], &[CachesArg], bool),
     quiet: bool,
 ) -> Result<ExitCode, RunError> {
     let say = |m: &str| {
@@ -804,7 +813,7 @@ fn bench(
                             cells,
                             spec,
                             t,
-                            (spatial, cache),
+                            (spatial, cache, speedup),
                             (min_steps, min_seconds),
                         )?;
                         println!("{}", row.csv());

@@ -2112,6 +2112,57 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
     }
 }
 
+/// `bench --speedup`: the rows on two threads carry the speed-up over one
+/// thread's steps timed between theirs, and everything else they report
+/// leaves those steps out (Euler's mean step stays its step; the stage
+/// shares of the row's own wall time sum to at most 1).
+#[test]
+fn bench_speedup_times_one_thread_between_the_rows_steps() {
+    let o = colony([
+        "-q",
+        "bench",
+        "--cells",
+        "60",
+        "--threads",
+        "1,2",
+        "--min-steps",
+        "24",
+        "--min-seconds",
+        "0",
+        "--steppers",
+        "euler:0.005,adaptive-rkc1:0.1:1e-2",
+        "--speedup",
+    ]);
+    assert_success(&o, "colony bench --speedup");
+    let text = String::from_utf8(o.stdout).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 4, "{text}");
+    for r in &rows {
+        assert_eq!(r.len(), header.len(), "{text}");
+        let speedup = r[col("speedup")];
+        if r[col("threads")] == "1" {
+            assert_eq!(speedup, "", "{text}");
+            continue;
+        }
+        let speedup: f64 = speedup.parse().unwrap();
+        assert!(speedup.is_finite() && speedup > 0.0, "{text}");
+        assert_eq!(r[col("steps")], "24", "{text}");
+        let shares: f64 = ["grid", "forces", "integrate", "divide", "measure"]
+            .iter()
+            .map(|c| r[col(c)].parse::<f64>().unwrap())
+            .sum();
+        assert!(shares <= 1.003, "stage shares {shares}: {text}");
+        if r[col("stepper")] == "euler:0.005" {
+            let mean_dt: f64 = r[col("mean_dt")].parse().unwrap();
+            assert!((mean_dt - 0.005).abs() < 1e-12, "{mean_dt}");
+            assert_eq!(r[col("evaluations_per_step")], "1.00", "{text}");
+        }
+    }
+}
+
 #[test]
 fn bench_from_a_run_times_its_snapshots_and_the_bare_kernel() {
     let dir = tempfile::tempdir().unwrap();
