@@ -243,7 +243,7 @@ pub struct BenchRow {
     pub caches: &'static str,
     /// With `bench --speedup` on more than one thread: the row's
     /// cell-steps per second over those of one thread on the same colony,
-    /// timed in blocks between the row's steps ([`OneThread`]).
+    /// timed in blocks between the row's steps, `OneThread`.
     pub speedup: Option<f64>,
 }
 
@@ -350,7 +350,7 @@ fn grow_colonies_with(
 /// each step finding the caches as the last one left them or emptied
 /// ([`Caches`]). With `speedup` and more than one thread, blocks of steps
 /// on one thread alternate with the row's own on the same colony
-/// ([`OneThread`]), for [`BenchRow::speedup`].
+/// (`OneThread`), for [`BenchRow::speedup`].
 pub fn time_steps(
     colony: &Colony,
     stepper: &crate::scenario::StepperSpec,
