@@ -245,6 +245,10 @@ pub struct BenchRow {
     /// cell-steps per second over those of one thread on the same colony,
     /// timed in blocks between the row's steps, `OneThread`.
     pub speedup: Option<f64>,
+    /// With `bench --speedup` on more than one thread: the bare kernel's
+    /// time per cell on one thread, timed after each block of one-thread
+    /// steps, over its time per cell on the row's threads.
+    pub kernel_speedup: Option<f64>,
 }
 
 fn scenario_text(division_time: f64, stepper: &str, extra: &str, guard: &str) -> String {
@@ -505,6 +509,8 @@ pub fn time_steps(
         caches: caches.name(),
         speedup: (one.wall > 0.0)
             .then(|| (cell_steps as f64 / wall) / (one.cell_steps as f64 / one.wall)),
+        kernel_speedup: (one.kernel.evaluations > 0)
+            .then(|| one.kernel.per_cell() / kernel.per_cell()),
     })
 }
 
@@ -587,10 +593,13 @@ struct OneThread {
     rebuilds: u64,
     relisted: u64,
     reorders: u64,
+    /// The bare kernel on one thread, timed after each block of steps.
+    kernel: KernelTimer,
 }
 
 impl OneThread {
-    /// Time `steps` more steps on one thread.
+    /// Time `steps` more steps on one thread, then as many bare kernel
+    /// evaluations.
     fn time(&mut self, world: &mut World, steps: u64, mut evictor: Option<&mut Evictor>) {
         use crate::engine::Workers;
         let mut workers = Workers::new(1);
@@ -620,6 +629,7 @@ impl OneThread {
         self.relisted += after.1 - before.1;
         self.reorders += after.2 - before.2;
         self.time += world.resource::<SimClock>().t - t;
+        self.kernel.time(world, steps, evictor);
         *world.resource_mut::<StageTimes>() = times;
         std::mem::swap(&mut *world.resource_mut::<Workers>(), &mut workers);
     }
@@ -741,14 +751,14 @@ fn cache_size(text: &str) -> Option<usize> {
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches,cells_start,speedup";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches,cells_start,speedup,kernel_speedup";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{},{},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{},{},{},{}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -776,7 +786,9 @@ impl BenchRow {
             self.reorders,
             self.caches,
             self.cells_start,
-            self.speedup.map_or(String::new(), |x| format!("{x:.3}"))
+            self.speedup.map_or(String::new(), |x| format!("{x:.3}")),
+            self.kernel_speedup
+                .map_or(String::new(), |x| format!("{x:.3}"))
         )
     }
 }

@@ -129,9 +129,10 @@ enum Command {
         caches: Vec<CachesArg>,
         /// With more than one thread: also time the same colony on one
         /// thread, in blocks of steps between the row's own, and write the
-        /// row's cell-steps per second over those in `speedup` (both timed
+        /// row's cell-steps per second over those in `speedup`, and the bare
+        /// kernel's one-thread time over the row's in `kernel_speedup` (timed
         /// through the same seconds of a shared machine, as
-        /// `full_over_kernel` is). The row's own steps get about a quarter
+        /// `full_over_kernel` is). The row's own steps get about a fifth
         /// of --min-seconds on two threads.
         #[arg(long)]
         speedup: bool,

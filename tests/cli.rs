@@ -2113,7 +2113,8 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
 }
 
 /// `bench --speedup`: the rows on two threads carry the speed-up over one
-/// thread's steps timed between theirs, and everything else they report
+/// thread's steps timed between theirs (and the bare kernel's), and
+/// everything else they report
 /// leaves those steps out (Euler's mean step stays its step; the stage
 /// shares of the row's own wall time sum to at most 1).
 #[test]
@@ -2142,13 +2143,15 @@ fn bench_speedup_times_one_thread_between_the_rows_steps() {
     assert_eq!(rows.len(), 4, "{text}");
     for r in &rows {
         assert_eq!(r.len(), header.len(), "{text}");
-        let speedup = r[col("speedup")];
+        let (speedup, kernel) = (r[col("speedup")], r[col("kernel_speedup")]);
         if r[col("threads")] == "1" {
-            assert_eq!(speedup, "", "{text}");
+            assert_eq!((speedup, kernel), ("", ""), "{text}");
             continue;
         }
-        let speedup: f64 = speedup.parse().unwrap();
-        assert!(speedup.is_finite() && speedup > 0.0, "{text}");
+        for x in [speedup, kernel] {
+            let x: f64 = x.parse().unwrap();
+            assert!(x.is_finite() && x > 0.0, "{text}");
+        }
         assert_eq!(r[col("steps")], "24", "{text}");
         let shares: f64 = ["grid", "forces", "integrate", "divide", "measure"]
             .iter()
