@@ -380,11 +380,7 @@ pub fn time_steps(
         world.run_schedule(SimStep);
     }
     *world.resource_mut::<StageTimes>() = StageTimes::default();
-    let (rebuilds_before, relisted_before) = {
-        let list = world.resource::<crate::neighbour_list::NeighbourList>();
-        (list.rebuilds, list.relisted)
-    };
-    let reorders_before = world.resource::<crate::order::CellOrder>().reorders;
+    let counts_before = Counts::of(world);
     let t_start = world.resource::<SimClock>().t;
     let mut evictor = (caches == Caches::Cold).then(|| Evictor::new(threads));
     let start = Instant::now();
@@ -458,13 +454,8 @@ pub fn time_steps(
     let listed = world
         .resource::<crate::neighbour_list::NeighbourList>()
         .pairs();
-    let (rebuilds, relisted) = {
-        let list = world.resource::<crate::neighbour_list::NeighbourList>();
-        (
-            list.rebuilds - rebuilds_before - one.rebuilds,
-            list.relisted - relisted_before - one.relisted,
-        )
-    };
+    // The row's own: those of the one-thread steps between taken out.
+    let counts = Counts::of(world).since(counts_before).since(one.counts);
     let mut buf = Vec::new();
     let near: usize = (0..grid.rods.len())
         .map(|k| grid.near_pairs(k, 0, &mut buf))
@@ -497,15 +488,13 @@ pub fn time_steps(
         contacts_per_cell: contacts as f64 / n,
         overlap,
         listed_per_cell: 2.0 * listed as f64 / n,
-        rebuilds,
-        relisted,
+        rebuilds: counts.rebuilds,
+        relisted: counts.relisted,
         kernel_s: kernel.spent / kernel.evaluations as f64,
         full_over_kernel: full_over_kernel(wall, kernel.per_cell(), cell_evaluations),
         mean_dt,
         cell_order: if spatial { "spatial" } else { "spawn" },
-        reorders: world.resource::<crate::order::CellOrder>().reorders
-            - reorders_before
-            - one.reorders,
+        reorders: counts.reorders,
         caches: caches.name(),
         speedup: (one.wall > 0.0)
             .then(|| (cell_steps as f64 / wall) / (one.cell_steps as f64 / one.wall)),
@@ -590,9 +579,8 @@ struct OneThread {
     cell_steps: u64,
     /// Simulated time they advanced.
     time: f64,
-    rebuilds: u64,
-    relisted: u64,
-    reorders: u64,
+    /// The list's rebuilds and relists and the cells' reorders they took.
+    counts: Counts,
     /// The bare kernel on one thread, timed after each block of steps.
     kernel: KernelTimer,
 }
@@ -606,12 +594,7 @@ impl OneThread {
         std::mem::swap(&mut *world.resource_mut::<Workers>(), &mut workers);
         let times = world.resource::<StageTimes>().clone();
         let t = world.resource::<SimClock>().t;
-        let counts = |world: &World| {
-            let list = world.resource::<crate::neighbour_list::NeighbourList>();
-            let reorders = world.resource::<crate::order::CellOrder>().reorders;
-            (list.rebuilds, list.relisted, reorders)
-        };
-        let before = counts(world);
+        let before = Counts::of(world);
         for _ in 0..steps {
             if world.resource::<crate::growth::SimFailure>().0.is_some() {
                 break;
@@ -624,14 +607,50 @@ impl OneThread {
             world.run_schedule(SimStep);
             self.wall += step.elapsed().as_secs_f64();
         }
-        let after = counts(world);
-        self.rebuilds += after.0 - before.0;
-        self.relisted += after.1 - before.1;
-        self.reorders += after.2 - before.2;
+        self.counts = self.counts.plus(Counts::of(world).since(before));
         self.time += world.resource::<SimClock>().t - t;
         self.kernel.time(world, steps, evictor);
         *world.resource_mut::<StageTimes>() = times;
         std::mem::swap(&mut *world.resource_mut::<Workers>(), &mut workers);
+    }
+}
+
+/// The neighbour list's rebuilds and cells listed again, and the reorders
+/// of the cells in the ECS tables: running totals, or those of some steps.
+#[derive(Clone, Copy, Default)]
+struct Counts {
+    rebuilds: u64,
+    relisted: u64,
+    reorders: u64,
+}
+
+impl Counts {
+    /// `world`'s totals so far.
+    fn of(world: &World) -> Self {
+        let list = world.resource::<crate::neighbour_list::NeighbourList>();
+        Self {
+            rebuilds: list.rebuilds,
+            relisted: list.relisted,
+            reorders: world.resource::<crate::order::CellOrder>().reorders,
+        }
+    }
+
+    /// These less `earlier`'s.
+    fn since(self, earlier: Self) -> Self {
+        Self {
+            rebuilds: self.rebuilds - earlier.rebuilds,
+            relisted: self.relisted - earlier.relisted,
+            reorders: self.reorders - earlier.reorders,
+        }
+    }
+
+    /// These and `more`.
+    fn plus(self, more: Self) -> Self {
+        Self {
+            rebuilds: self.rebuilds + more.rebuilds,
+            relisted: self.relisted + more.relisted,
+            reorders: self.reorders + more.reorders,
+        }
     }
 }
 

@@ -85,13 +85,7 @@ impl<'a> Dynamics<'a> {
 
     /// Contact forces at an intermediate `state`.
     pub fn forces_at(&mut self, state: &CellState) -> Result<&ContactForces, StepError> {
-        let (law, pool) = (self.law, self.pool);
-        let mut scratch = std::mem::take(&mut self.scratch);
-        let result = self.list().forces(state, law, pool, &mut scratch);
-        self.scratch = scratch;
-        result.map_err(|e| StepError::new(e.to_string()))?;
-        self.evaluations += 1;
-        Ok(&self.scratch)
+        self.forces_at_written(state, None)
     }
 
     /// The forces of the last evaluation (which the pass that computes the
@@ -104,6 +98,7 @@ impl<'a> Dynamics<'a> {
         write: bool,
     ) -> (&ContactForces, Option<RodWriter<'_>>) {
         let width = self.law.width;
+        // Not `Self::list`: the forces are borrowed beside the list.
         let list = match &mut self.shared_list {
             Some(list) => &mut **list,
             None => &mut self.own_list,
@@ -117,8 +112,8 @@ impl<'a> Dynamics<'a> {
     }
 
     /// Contact forces at an intermediate `state` whose rods a writer of
-    /// [`Self::forces_and_rod_writer`] wrote (`written`), else as
-    /// [`Self::forces_at`].
+    /// [`Self::forces_and_rod_writer`] wrote (`written`; with `None` the
+    /// update reads them from `state`, as [`Self::forces_at`]).
     pub fn forces_at_written(
         &mut self,
         state: &CellState,

@@ -411,12 +411,7 @@ impl NeighbourList {
         // Rods written for `state` by chunks that found its cells to be the
         // list's, for the list as it is: they stand unless the list is
         // rebuilt (a cell listed again keeps its place in the sorted order).
-        let stamp = RodStamp {
-            version: self.version,
-            renumbers: self.renumbers,
-            cells: state.len(),
-            width,
-        };
+        let stamp = self.rod_stamp(state.len(), width);
         let written =
             written.filter(|w| w.same_cells && w.stamp == stamp && self.pending.is_empty());
         self.divided = None;
@@ -914,12 +909,7 @@ impl NeighbourList {
             return None;
         }
         self.rods_dirty = true;
-        let stamp = RodStamp {
-            version: self.version,
-            renumbers: self.renumbers,
-            cells: n,
-            width,
-        };
+        let stamp = self.rod_stamp(n, width);
         Some(RodWriter {
             rods: self.rods.as_mut_ptr(),
             rank: &self.rank,
@@ -929,6 +919,17 @@ impl NeighbourList {
             stamp,
             _rods: std::marker::PhantomData,
         })
+    }
+
+    /// What rods written now for `cells` cells of `width` are written for:
+    /// the list as it is.
+    fn rod_stamp(&self, cells: usize, width: f64) -> RodStamp {
+        RodStamp {
+            version: self.version,
+            renumbers: self.renumbers,
+            cells,
+            width,
+        }
     }
 
     /// [`Self::update_on`] for a state whose rods a [`RodWriter`] of this
@@ -979,9 +980,7 @@ impl NeighbourList {
         pool: Option<&Team>,
         out: &mut ContactForces,
     ) -> Result<(), GridError> {
-        self.update_on(state, law.width, pool)?;
-        self.evaluate(law, pool, out);
-        Ok(())
+        self.forces_written(state, law, pool, None, out)
     }
 
     /// When the last [`Self::update`] changed nothing but take divisions
