@@ -14,11 +14,12 @@
 //! Nor does a cell that moved far while the rest did not (a short cell
 //! turning, one squeezed out of a jam): when at most [`MAX_RELISTED`] cells
 //! are past half the skin, each is listed again on its own
-//! ([`NeighbourList::update`]), with every cell whose reference axis lies
-//! within `d + skin` of its axis now (plus that cell's slack, below), and
-//! its reference becomes its present geometry. A full rebuild costs as much
-//! as several force evaluations at 25,000 cells; this is one pass over the
-//! references per cell.
+//! ([`NeighbourList::update`]): its reference becomes its present geometry,
+//! and it is listed with every cell whose reference axis lies within
+//! `d + skin` of its axis now (plus that cell's slack, below), those listed
+//! again with it included. A full rebuild costs about ten force
+//! evaluations at 25,000 cells (5 ms on two threads); this is one pass over
+//! the references for all of the update's cells.
 //!
 //! A division does not need a rebuild ([`NeighbourList::note_divisions`]).
 //! Both daughters lie inside the mother's capsule, so every rod that can
@@ -560,23 +561,34 @@ impl NeighbourList {
             return false;
         }
         let reach = width + self.skin * width;
-        let mut extra: Vec<(u32, u32)> = Vec::new();
-        for &i in over {
-            let i = i as usize;
-            let rod = Rod::new(state.pos[i], state.theta[i], state.len[i], width);
-            let r = &mut self.reference;
-            r.pos[i] = state.pos[i];
-            r.theta[i] = state.theta[i];
-            r.len[i] = state.len[i];
-            r.slack[i] = 0.0;
-            // Every reference against this cell's axis, in ranges on the
-            // team (the pairs are sorted below, so their order is not kept).
-            let (r, rank) = (&self.reference, &self.rank);
-            let starts = (0..n).step_by(PASS_CHUNK);
-            let found = map_items(pool_for(pool, n), starts, |lo| {
-                let mut found = Vec::new();
-                let hi = (lo + PASS_CHUNK).min(n);
-                let mut near = [false; PASS_CHUNK];
+        // Every cell's reference becomes its present geometry first, so
+        // the cells are listed against each other's new references.
+        let rods: Vec<(usize, Rod)> = over
+            .iter()
+            .map(|&i| {
+                let i = i as usize;
+                let r = &mut self.reference;
+                r.pos[i] = state.pos[i];
+                r.theta[i] = state.theta[i];
+                r.len[i] = state.len[i];
+                r.slack[i] = 0.0;
+                (
+                    i,
+                    Rod::new(state.pos[i], state.theta[i], state.len[i], width),
+                )
+            })
+            .collect();
+        // Then one pass over the references, in ranges on the team, finds
+        // every reference near each of them (the pairs are sorted below,
+        // so their order is not kept): a pass per cell read all the
+        // references again for each.
+        let (r, rank) = (&self.reference, &self.rank);
+        let starts = (0..n).step_by(PASS_CHUNK);
+        let found = map_items(pool_for(pool, n), starts, |lo| {
+            let mut found = Vec::new();
+            let hi = (lo + PASS_CHUNK).min(n);
+            let mut near = [false; PASS_CHUNK];
+            for &(i, rod) in &rods {
                 near_centres(&mut near[..hi - lo], r, lo, &rod, reach, width);
                 for j in (lo..hi).filter(|j| near[j - lo]) {
                     let h = 0.5 * (r.len[j] - width).max(0.0);
@@ -593,10 +605,10 @@ impl NeighbourList {
                         found.push((a.min(b), a.max(b)));
                     }
                 }
-                found
-            });
-            extra.extend(found.into_iter().flatten());
-        }
+            }
+            found
+        });
+        let mut extra: Vec<(u32, u32)> = found.into_iter().flatten().collect();
         extra.sort_unstable();
         extra.dedup();
         extra.retain(|&(k, m)| {
@@ -1851,6 +1863,33 @@ mod tests {
         list.forces(&state, &law, None, &mut by_list).unwrap();
         assert_forces_match_a_grid(&state, &by_list, "many moved");
         assert_eq!(list.rebuilds, rebuilds + 1);
+    }
+
+    /// Cells listed again in the same update are listed against each
+    /// other's new references: two rods that were never listed together
+    /// (their axes 1.9 d apart, past `d + skin`) and both move 0.5 d, into
+    /// each other, touch in the list too, though each one's new axis is
+    /// still past `d + skin` from the other's old one.
+    #[test]
+    fn cells_listed_again_together_find_each_other() {
+        let law = ContactLaw::new(1.0, 100.0);
+        let mut state = cluster(9, 200);
+        let (a, b) = (state.len(), state.len() + 1);
+        for (k, y) in [0.0, 1.9].into_iter().enumerate() {
+            let e = Entity::from_raw_u32(1000 + k as u32).unwrap();
+            state.push(e, DVec2::new(60.0, y), 0.0, 4.0, 1e-3, 0);
+        }
+        let mut list = NeighbourList::new(0.2);
+        let mut by_list = ContactForces::default();
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!(by_list.force[a], DVec2::ZERO);
+        let (rebuilds, relisted) = (list.rebuilds, list.relisted);
+        state.pos[a].y += 0.5;
+        state.pos[b].y -= 0.5;
+        list.forces(&state, &law, None, &mut by_list).unwrap();
+        assert_eq!((list.rebuilds, list.relisted), (rebuilds, relisted + 2));
+        assert!(by_list.force[a].y < 0.0 && by_list.force[b].y > 0.0);
+        assert_forces_match_a_grid(&state, &by_list, "the two moved");
     }
 
     #[test]
