@@ -13,6 +13,16 @@
 //! separation, so with the default 50 bins only nodes of about one cell fit
 //! in one bin.)
 //!
+//! For large colonies the pairs can be drawn at random instead
+//! ([`correlation_sampled`], `correlation: (sample_pairs: Some(M))`): `M`
+//! pairs of distinct cells, uniformly and independently, so that `C` in a
+//! bin is an unbiased estimate with a standard error of
+//! `√((1 − C²) / pairs)` ([`Correlation::sampling_stderr`]) at `O(M)`.
+//! (Pairing a sample of cells with every other cell is not the same: the
+//! pairs around one cell share its domain, and at 25,000 cells 3,000 such
+//! cells put the correlation length 43 % off at one frame; BENCHMARKS.md,
+//! session 37.)
+//!
 //! The correlation length `λ` (in units of `R`) comes from a least-squares
 //! fit of `ln C = c₀ − (r/R)/λ` over the bins whose centres lie in the fit
 //! range (the paper's `0.1 < r/R < 0.3`) and whose `C` is positive.
@@ -21,6 +31,8 @@ use crate::mechanics::pool_for;
 use crate::parallel::Team;
 use crate::parallel::map_items;
 use glam::DVec2;
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64Mcg;
 
 /// `C(r/R)` of one frame.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -40,6 +52,14 @@ impl Correlation {
         }
     }
 
+    /// Add `other`'s counts (the same bins) to these.
+    fn add(&mut self, other: &Self) {
+        for (k, (&pairs, &same)) in other.pairs.iter().zip(&other.same).enumerate() {
+            self.pairs[k] += pairs;
+            self.same[k] += same;
+        }
+    }
+
     /// Number of bins.
     pub fn bins(&self) -> usize {
         self.pairs.len()
@@ -54,6 +74,15 @@ impl Correlation {
     pub fn value(&self, k: usize) -> Option<f64> {
         let n = self.pairs[k];
         (n > 0).then(|| (2.0 * self.same[k] as f64 - n as f64) / n as f64)
+    }
+
+    /// For counts of pairs drawn at random ([`correlation_sampled`]): the
+    /// standard error of `C` in bin `k`, `√((1 − C²) / pairs)` (the
+    /// spread of `σ_i σ_j = ±1` over the bin's pairs, over the root of the
+    /// draws that fell in it); `None` for an empty bin.
+    pub fn sampling_stderr(&self, k: usize) -> Option<f64> {
+        let c = self.value(k)?;
+        Some(((1.0 - c * c).max(0.0) / self.pairs[k] as f64).sqrt())
     }
 
     /// Correlation length in units of `R` from the fit of `ln C` over bin
@@ -106,13 +135,84 @@ pub fn correlation_on(
         }
         part
     });
-    for part in parts {
-        for k in 0..bins {
-            c.pairs[k] += part.pairs[k];
-            c.same[k] += part.same[k];
-        }
+    for part in &parts {
+        c.add(part);
     }
     c
+}
+
+/// Fewest pairs drawn per work item of [`correlation_sampled`].
+const DRAWS_PER_ITEM: u64 = 1 << 16;
+/// Most work items of [`correlation_sampled`].
+const MAX_ITEMS: u64 = 1 << 12;
+
+/// [`correlation_on`] estimated from `draws` pairs of distinct cells drawn
+/// uniformly at random, with replacement: those closer than `radius` are
+/// binned as every pair is there. The draws are independent samples of the
+/// colony's pairs, so `C` in a bin is an unbiased estimate of the exact
+/// bin's mean of `σ_i σ_j`, with the standard error
+/// [`Correlation::sampling_stderr`], whatever the colony's domains. They
+/// come from `seed` in items of 65,536 draws or more (at most 4,096
+/// items), each with a stream of its own: the same counts for any number
+/// of threads. With `draws` at
+/// least the number of pairs, this is [`correlation_on`] (exact, and no
+/// more work).
+pub fn correlation_sampled(
+    pos: &[DVec2],
+    pop: &[u16],
+    radius: f64,
+    bins: usize,
+    draws: u64,
+    seed: u64,
+    pool: Option<&Team>,
+) -> Correlation {
+    let n = pos.len();
+    if !(draws_fewer_than_pairs(n, draws) && radius > 0.0 && bins > 0) {
+        return correlation_on(pos, pop, radius, bins, pool);
+    }
+    let scale = bins as f64 / radius;
+    let limit = radius * radius;
+    // At least DRAWS_PER_ITEM draws an item, and at most MAX_ITEMS items.
+    let per_item = DRAWS_PER_ITEM.max(draws.div_ceil(MAX_ITEMS));
+    let items = (0..draws.div_ceil(per_item)).map(|k| {
+        let lo = k * per_item;
+        (k, (draws - lo).min(per_item))
+    });
+    let parts = map_items(pool_for(pool, n), items, |(k, count)| {
+        let mut rng = Pcg64Mcg::seed_from_u64(mix(seed ^ mix(k)));
+        let mut part = Correlation::empty(bins);
+        for _ in 0..count {
+            let i = rng.random_range(0..n);
+            let mut j = rng.random_range(0..n - 1);
+            j += usize::from(j >= i);
+            let r2 = (pos[j] - pos[i]).length_squared();
+            if r2 < limit {
+                let b = ((r2.sqrt() * scale) as usize).min(bins - 1);
+                part.pairs[b] += 1;
+                part.same[b] += u64::from(pop[i] == pop[j]);
+            }
+        }
+        part
+    });
+    let mut c = Correlation::empty(bins);
+    for part in &parts {
+        c.add(part);
+    }
+    c
+}
+
+/// Whether `draws` are fewer than the pairs of `n` cells, so that
+/// [`correlation_sampled`] draws them rather than counting every pair.
+pub fn draws_fewer_than_pairs(n: usize, draws: u64) -> bool {
+    draws < (n as u64).saturating_mul(n.saturating_sub(1) as u64) / 2
+}
+
+/// SplitMix64's finaliser: every input bit moves every output bit.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
 }
 
 /// The pairs `(i, j > i)` of the rows `i` of block `block` into `out`.

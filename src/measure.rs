@@ -16,7 +16,7 @@
 //! | `nematic` | `nematic_order`, `defects_plus`, `defects_minus` | | `nematic/`, `defects/` |
 //! | `correlation` | `correlation_length`, `correlation_length_d` | | `correlation/` |
 
-use crate::correlation::correlation_on;
+use crate::correlation::{correlation_on, correlation_sampled, draws_fewer_than_pairs};
 use crate::engine::{FrameCells, FrameInfo, Law, add_measurement};
 use crate::growth::SimClock;
 use crate::mechanics::{ContactLaw, for_each_contact};
@@ -216,6 +216,10 @@ pub struct CorrelationSpec {
     pub bins: usize,
     /// Fit range of `ln C` in `r/R` (default `(0.1, 0.3)`).
     pub fit: (f64, f64),
+    /// `Some(M)`: estimate `C` from `M` pairs of cells drawn at random
+    /// (`O(M)`, see [`crate::correlation::correlation_sampled`]), instead
+    /// of counting every pair (`O(N²)`); default `None` (every pair).
+    pub sample_pairs: Option<u64>,
 }
 
 impl Default for CorrelationSpec {
@@ -224,6 +228,7 @@ impl Default for CorrelationSpec {
             at: Cadence::Snapshots,
             bins: 50,
             fit: (0.1, 0.3),
+            sample_pairs: None,
         }
     }
 }
@@ -323,6 +328,12 @@ impl MeasurementsSpec {
                 return Err(format!(
                     "measurements.correlation.fit must be (from, to) with 0 ≤ from < to ≤ 1 (got ({a}, {b}))"
                 ));
+            }
+            if s.sample_pairs == Some(0) {
+                return Err(
+                    "measurements.correlation.sample_pairs must be at least 1 (or None: every pair)"
+                        .into(),
+                );
             }
         }
         Ok(())
@@ -977,7 +988,7 @@ fn correlation_system(
     spec: Res<ActiveMeasurements>,
     workers: Res<crate::engine::Workers>,
     frame: Res<FrameCells>,
-    info: Res<FrameInfo>,
+    (info, seed): (Res<FrameInfo>, Option<Res<crate::growth::RunSeed>>),
     physics: Res<Physics>,
     mut record: ResMut<FrameRecord>,
     mut tables: ResMut<FrameTables>,
@@ -989,23 +1000,36 @@ fn correlation_system(
     }
     let s = &frame.state;
     let radius = frame.shape.radius;
-    let c = correlation_on(&s.pos, &s.pop, radius, spec.bins, workers.pool.as_ref());
+    let pool = workers.pool.as_ref();
+    // Each frame's draws from a stream of their own, set by the run's seed.
+    let c = match spec.sample_pairs {
+        Some(m) => {
+            let seed = seed.map_or(0, |s| s.0) ^ info.index.wrapping_mul(0x2545_f491_4f6c_dd1d);
+            correlation_sampled(&s.pos, &s.pop, radius, spec.bins, m, seed, pool)
+        }
+        None => correlation_on(&s.pos, &s.pop, radius, spec.bins, pool),
+    };
     let lambda = c.length(spec.fit.0, spec.fit.1);
     record.push("correlation_length", lambda);
     record.push(
         "correlation_length_d",
         lambda.map(|l| l * radius / physics.width),
     );
-    let mut text = String::from("r_over_R_low,r_over_R_high,pairs,C\n");
+    let mut text = String::from("r_over_R_low,r_over_R_high,pairs,C,C_stderr\n");
     let nb = c.bins() as f64;
+    // Every pair counted: no sampling error (an empty column).
+    let sampled = spec
+        .sample_pairs
+        .is_some_and(|m| draws_fewer_than_pairs(s.len(), m));
     for k in 0..c.bins() {
         let _ = writeln!(
             text,
-            "{},{},{},{}",
+            "{},{},{},{},{}",
             Value::Float(k as f64 / nb),
             Value::Float((k + 1) as f64 / nb),
             c.pairs[k],
-            Value::from(c.value(k))
+            Value::from(c.value(k)),
+            Value::from(c.sampling_stderr(k).filter(|_| sampled))
         );
     }
     tables.tables.push(("correlation".into(), text));

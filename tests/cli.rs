@@ -1234,6 +1234,49 @@ fn a_scenario_measures_only_what_it_lists() {
     assert_eq!(flagged, obs.int(last, "periphery_cells"));
 }
 
+/// With `sample_pairs`, `C` comes from pairs drawn at random, written with
+/// its standard error; counting every pair leaves that column empty.
+#[test]
+fn sampled_correlation_is_written_with_its_standard_error() {
+    let last_table = |spec: &str| {
+        let (o, tmp) = run_smoke_measuring(spec);
+        assert_success(&o, spec);
+        let out = tmp.path().join("out");
+        let obs = Csv::read(&out.join("observables.csv"));
+        let frame = obs.int(obs.rows.len() - 1, "frame");
+        let n = obs.int(obs.rows.len() - 1, "n_cells");
+        let table = out
+            .join("correlation")
+            .join(format!("frame_{frame:05}.csv"));
+        (Csv::read(&table), n)
+    };
+    let (drawn, n) = last_table("(correlation: (at: Last, sample_pairs: Some(300)))");
+    assert!(n * (n - 1) / 2 > 300, "{n} cells");
+    assert_eq!(
+        drawn.header.join(","),
+        "r_over_R_low,r_over_R_high,pairs,C,C_stderr"
+    );
+    let pairs: u64 = (0..drawn.rows.len()).map(|r| drawn.int(r, "pairs")).sum();
+    assert!(pairs > 0 && pairs <= 300, "{pairs} pairs drawn");
+    for r in 0..drawn.rows.len() {
+        let c = &drawn.rows[r][drawn.col("C")];
+        let se = &drawn.rows[r][drawn.col("C_stderr")];
+        assert_eq!(c.is_empty(), se.is_empty(), "row {r}");
+        if !se.is_empty() {
+            assert!(drawn.float(r, "C_stderr") >= 0.0);
+        }
+    }
+    let (every, _) = last_table("(correlation: (at: Last))");
+    let all: u64 = (0..every.rows.len()).map(|r| every.int(r, "pairs")).sum();
+    assert!(all > pairs && all <= n * (n - 1) / 2, "{all} of the pairs");
+    assert!(
+        every
+            .rows
+            .iter()
+            .all(|row| row[every.col("C_stderr")].is_empty())
+    );
+}
+
 #[test]
 fn bad_measurement_settings_are_refused() {
     let (o, tmp) = run_smoke_measuring("(periphry: ())");
@@ -1243,6 +1286,8 @@ fn bad_measurement_settings_are_refused() {
     assert_input_error(&o, &["measurements.tracer_depth", "passive"]);
     let (o, _tmp) = run_smoke_measuring("(correlation: (bins: 1))");
     assert_input_error(&o, &["measurements.correlation.bins"]);
+    let (o, _tmp) = run_smoke_measuring("(correlation: (sample_pairs: Some(0)))");
+    assert_input_error(&o, &["measurements.correlation.sample_pairs"]);
     let (o, _tmp) = run_smoke_measuring("(periphery: (extra_widths: [2, -1]))");
     assert_input_error(&o, &["measurements.periphery.extra_widths[1]"]);
     let (o, _tmp) = run_smoke_measuring("(nematic: (at: Every(0)))");

@@ -2,7 +2,7 @@
 #![allow(clippy::needless_range_loop)] // cells are indexed across several parallel arrays
 
 use bevy_ecs::entity::Entity;
-use colony::correlation::{Correlation, correlation, correlation_on};
+use colony::correlation::{Correlation, correlation, correlation_on, correlation_sampled};
 use colony::measure::{
     boundary_distances, cell_radial_order, colony_shape, contacts, local_heterozygosity,
     local_mean, means_by_population, periphery_fractions, radial_profile, tracer_depth,
@@ -424,6 +424,91 @@ fn correlation_counts_are_the_same_on_any_number_of_threads() {
         let c = correlation_on(&pts, &pop, radius, bins, Some(&pool));
         assert_eq!(c, expected, "{threads} threads");
     }
+}
+
+/// Pairs drawn at random give the same counts on any number of threads,
+/// from the seed alone; as many draws as pairs count every pair once.
+#[test]
+fn sampled_correlation_is_the_same_on_any_number_of_threads() {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
+    let pts: Vec<DVec2> = (0..5_000)
+        .map(|_| DVec2::new(rng.random::<f64>(), rng.random::<f64>()) * 80.0)
+        .collect();
+    let pop: Vec<u16> = (0..pts.len()).map(|_| rng.random_range(0..2u16)).collect();
+    let (radius, bins, draws) = (50.0, 50, 300_000);
+    let serial = correlation_sampled(&pts, &pop, radius, bins, draws, 7, None);
+    let counted: u64 = serial.pairs.iter().sum();
+    assert!(
+        counted > draws / 2 && counted <= draws,
+        "{counted} of {draws}"
+    );
+    for threads in [2, 3] {
+        let pool = colony::parallel::Team::new(threads);
+        let c = correlation_sampled(&pts, &pop, radius, bins, draws, 7, Some(&pool));
+        assert_eq!(c, serial, "{threads} threads");
+    }
+    assert_ne!(
+        correlation_sampled(&pts, &pop, radius, bins, draws, 8, None),
+        serial
+    );
+    // Distinct cells only: 50 cells 2 apart, so no pair is in the first
+    // bin (`r < 2`), and every draw counts.
+    let line: Vec<DVec2> = (0..50).map(|k| DVec2::new(2.0 * k as f64, 0.0)).collect();
+    let c = correlation_sampled(&line, &[0; 50], 200.0, 100, 1_000, 3, None);
+    assert_eq!((c.pairs[0], c.pairs.iter().sum::<u64>()), (0, 1_000));
+    let all = correlation(&pts, &pop, radius, bins);
+    let every = 5_000 * 4_999 / 2;
+    assert_eq!(
+        correlation_sampled(&pts, &pop, radius, bins, every, 7, None),
+        all
+    );
+}
+
+/// Drawn pairs estimate `C(r/R)` within their standard error: stripes of
+/// the two populations 6 units wide, so that `C` decays over the first
+/// bins and turns negative; the deviations from the exact count, in
+/// standard errors, spread as the error says, and the correlation length
+/// comes back.
+#[test]
+fn sampled_correlation_estimates_the_exact_one_within_its_standard_error() {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(10);
+    let pts: Vec<DVec2> = (0..8_000)
+        .map(|_| {
+            let (r, a) = (40.0 * rng.random::<f64>().sqrt(), TAU * rng.random::<f64>());
+            DVec2::new(r * a.cos(), r * a.sin())
+        })
+        .collect();
+    let pop: Vec<u16> = pts
+        .iter()
+        .map(|p| u16::from((p.x / 6.0).floor().rem_euclid(2.0) == 1.0))
+        .collect();
+    let exact = correlation(&pts, &pop, 40.0, 50);
+    assert!(exact.value(0).unwrap() > 0.5 && exact.value(8).unwrap() < 0.0);
+    let mut z2 = Vec::new();
+    for seed in 0..4 {
+        let sampled = correlation_sampled(&pts, &pop, 40.0, 50, 2_000_000, seed, None);
+        for k in 0..50 {
+            let (a, b, se) = (exact.value(k), sampled.value(k), sampled.sampling_stderr(k));
+            if let (Some(a), Some(b), Some(se)) = (a, b, se) {
+                let z = (b - a) / se;
+                assert!(
+                    z.abs() < 4.5,
+                    "seed {seed}, bin {k}: {b} against {a} ± {se}"
+                );
+                z2.push(z * z);
+            }
+        }
+        let (a, b) = (
+            exact.length(0.0, 0.1).unwrap(),
+            sampled.length(0.0, 0.1).unwrap(),
+        );
+        assert!((a - b).abs() < 0.05 * a, "lambda {a} exact, {b} sampled");
+    }
+    let rms = (z2.iter().sum::<f64>() / z2.len() as f64).sqrt();
+    assert!(
+        (0.7..1.3).contains(&rms),
+        "deviations of {rms} standard errors"
+    );
 }
 
 #[test]
