@@ -249,6 +249,9 @@ pub struct BenchRow {
     /// time per cell on one thread, timed after each block of one-thread
     /// steps, over its time per cell on the row's threads.
     pub kernel_speedup: Option<f64>,
+    /// Shares of `wall_s` the neighbour list spent rebuilding, and
+    /// patching instead (taking divisions in, listing cells again).
+    pub list_shares: (f64, f64),
 }
 
 fn scenario_text(division_time: f64, stepper: &str, extra: &str, guard: &str) -> String {
@@ -500,6 +503,7 @@ pub fn time_steps(
             .then(|| (cell_steps as f64 / wall) / (one.cell_steps as f64 / one.wall)),
         kernel_speedup: (one.kernel.evaluations > 0)
             .then(|| one.kernel.per_cell() / kernel.per_cell()),
+        list_shares: (counts.rebuild_s / wall, counts.patch_s / wall),
     })
 }
 
@@ -622,6 +626,9 @@ struct Counts {
     rebuilds: u64,
     relisted: u64,
     reorders: u64,
+    /// Wall seconds of the list's rebuilds, and of its patches.
+    rebuild_s: f64,
+    patch_s: f64,
 }
 
 impl Counts {
@@ -632,6 +639,8 @@ impl Counts {
             rebuilds: list.rebuilds,
             relisted: list.relisted,
             reorders: world.resource::<crate::order::CellOrder>().reorders,
+            rebuild_s: list.rebuild_seconds,
+            patch_s: list.patch_seconds,
         }
     }
 
@@ -641,6 +650,8 @@ impl Counts {
             rebuilds: self.rebuilds - earlier.rebuilds,
             relisted: self.relisted - earlier.relisted,
             reorders: self.reorders - earlier.reorders,
+            rebuild_s: self.rebuild_s - earlier.rebuild_s,
+            patch_s: self.patch_s - earlier.patch_s,
         }
     }
 
@@ -650,6 +661,8 @@ impl Counts {
             rebuilds: self.rebuilds + more.rebuilds,
             relisted: self.relisted + more.relisted,
             reorders: self.reorders + more.reorders,
+            rebuild_s: self.rebuild_s + more.rebuild_s,
+            patch_s: self.patch_s + more.patch_s,
         }
     }
 }
@@ -770,14 +783,14 @@ fn cache_size(text: &str) -> Option<usize> {
 }
 
 /// Header of the benchmark table.
-pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches,cells_start,speedup,kernel_speedup";
+pub const BENCH_HEADER: &str = "stepper,evaluations_per_step,cells,threads,steps,wall_s,cell_steps_per_s,grid,forces,integrate,divide,measure,frame_s,near_per_cell,listed_per_cell,contacts_per_cell,mean_overlap,max_overlap,rebuilds,kernel_s,full_over_kernel,mean_dt,relisted,cell_order,reorders,caches,cells_start,speedup,kernel_speedup,rebuild_share,patch_share";
 
 impl BenchRow {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         let s = self.stages;
         format!(
-            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{},{},{},{}",
+            "{},{:.2},{},{},{},{:.3},{:.4e},{:.3},{:.3},{:.3},{:.3},{:.3},{:.4},{:.2},{:.2},{:.2},{:.4},{:.4},{},{:.4e},{:.3},{:.4e},{},{},{},{},{},{},{},{:.4},{:.4}",
             self.stepper,
             self.evaluations_per_step,
             self.cells,
@@ -807,7 +820,9 @@ impl BenchRow {
             self.cells_start,
             self.speedup.map_or(String::new(), |x| format!("{x:.3}")),
             self.kernel_speedup
-                .map_or(String::new(), |x| format!("{x:.3}"))
+                .map_or(String::new(), |x| format!("{x:.3}")),
+            self.list_shares.0,
+            self.list_shares.1
         )
     }
 }

@@ -72,6 +72,11 @@ pub struct NeighbourList {
     /// Updates that found every rod already written, by the pass that
     /// computed the state ([`Self::update_written`]), so far.
     pub written: u64,
+    /// Wall seconds the updates spent rebuilding the list, so far.
+    pub rebuild_seconds: f64,
+    /// Wall seconds the updates spent patching it instead: taking
+    /// divisions in and listing cells again, so far.
+    pub patch_seconds: f64,
     /// Cells listed again since the last rebuild.
     moved_out: usize,
     /// Divisions noted for the next update (see [`Self::note_divisions`]).
@@ -187,6 +192,8 @@ impl NeighbourList {
             patched: 0,
             relisted: 0,
             written: 0,
+            rebuild_seconds: 0.0,
+            patch_seconds: 0.0,
             moved_out: 0,
             pending: Vec::new(),
             appended: 0,
@@ -450,6 +457,7 @@ impl NeighbourList {
         let mut divided = Some(Vec::new());
         let mut rebuilt = false;
         if !(verdict.same_cells && verdict.over.is_empty()) {
+            let patch = std::time::Instant::now();
             let mut kept = true;
             if !verdict.same_cells {
                 kept = match self.take_divisions(state, width, &pending, pool) {
@@ -468,9 +476,12 @@ impl NeighbourList {
                 divided = None;
                 kept = self.relist(state, width, &verdict.over, pool);
             }
+            self.patch_seconds += patch.elapsed().as_secs_f64();
             if !kept {
                 divided = None;
+                let rebuild = std::time::Instant::now();
                 self.rebuild_on(state, width, pool)?;
+                self.rebuild_seconds += rebuild.elapsed().as_secs_f64();
                 rebuilt = true;
             }
         }

@@ -2162,6 +2162,48 @@ fn bench_smoke_times_every_stepper_and_thread_count() {
 /// everything else they report
 /// leaves those steps out (Euler's mean step stays its step; the stage
 /// shares of the row's own wall time sum to at most 1).
+/// The shares of the timed steps that the neighbour list spent rebuilding
+/// and patching: there when it did, zero when it did not.
+#[test]
+fn bench_reports_the_neighbour_lists_upkeep() {
+    let o = colony([
+        "-q",
+        "bench",
+        "--cells",
+        "60",
+        "--threads",
+        "1",
+        "--min-steps",
+        "300",
+        "--min-seconds",
+        "0",
+        "--steppers",
+        "euler:0.005,adaptive-rkc1:0.005:1e-2",
+    ]);
+    assert_success(&o, "colony bench");
+    let text = String::from_utf8(o.stdout).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
+    let mut rebuilt = 0;
+    for line in lines {
+        let r: Vec<&str> = line.split(',').collect();
+        let get = |c: &str| r[col(c)].parse::<f64>().unwrap();
+        let (rebuild, patch) = (get("rebuild_share"), get("patch_share"));
+        assert!(
+            rebuild >= 0.0 && patch >= 0.0 && rebuild + patch <= 1.0,
+            "{line}"
+        );
+        assert_eq!(rebuild > 0.0, get("rebuilds") > 0.0, "{line}");
+        if get("relisted") > 0.0 {
+            assert!(patch > 0.0, "{line}");
+        }
+        rebuilt += usize::from(rebuild > 0.0);
+    }
+    // The adaptive stepper's colony grows and moves: the list is rebuilt.
+    assert_eq!(rebuilt, 1, "{text}");
+}
+
 #[test]
 fn bench_speedup_times_one_thread_between_the_rows_steps() {
     let o = colony([
