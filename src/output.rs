@@ -158,6 +158,8 @@ pub struct RunOutput {
     /// Set when writing failed; the run stops with this message.
     pub error: Option<String>,
     last_frame: Instant,
+    /// The neighbour list's rebuild and patch seconds at the last frame.
+    last_list: (f64, f64),
 }
 
 /// Header of `lineage.csv`.
@@ -180,6 +182,7 @@ impl RunOutput {
             lineage,
             error: None,
             last_frame: Instant::now(),
+            last_list: (0.0, 0.0),
         })
     }
 
@@ -362,6 +365,9 @@ pub fn write_timing_row(world: &mut World) {
     let threads = world.resource::<Workers>().threads;
     let n = world.resource::<crate::engine::CellCount>().0;
     let times = std::mem::take(&mut *world.resource_mut::<StageTimes>());
+    let list = world
+        .get_resource::<crate::neighbour_list::NeighbourList>()
+        .map_or((0.0, 0.0), |l| (l.rebuild_seconds, l.patch_seconds));
     let Some(mut out) = world.get_resource_mut::<RunOutput>() else {
         return;
     };
@@ -370,6 +376,8 @@ pub fn write_timing_row(world: &mut World) {
     }
     let wall = out.last_frame.elapsed().as_secs_f64();
     out.last_frame = Instant::now();
+    let (rebuild, patch) = (list.0 - out.last_list.0, list.1 - out.last_list.1);
+    out.last_list = list;
     let per_s = |x: u64| if wall > 0.0 { x as f64 / wall } else { 0.0 };
     let secs = |d: std::time::Duration| Value::Float(d.as_secs_f64());
     let row: Vec<(String, Value)> = vec![
@@ -394,6 +402,8 @@ pub fn write_timing_row(world: &mut World) {
         ("integrate_s".into(), secs(times.integrate)),
         ("divide_s".into(), secs(times.divide)),
         ("measure_s".into(), secs(times.measure)),
+        ("list_rebuild_s".into(), Value::Float(rebuild)),
+        ("list_patch_s".into(), Value::Float(patch)),
     ];
     let result = out.timing.write_row(&row).and_then(|_| out.timing.flush());
     if let Err(e) = result {

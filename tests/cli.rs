@@ -238,13 +238,26 @@ fn smoke_run_writes_every_output_file() {
         "one timing row per frame"
     );
     // Euler's fixed step: none shortened for an event, none by the guard.
+    // The neighbour list's upkeep is part of the frame's wall time.
     for r in 0..timing.rows.len() {
         assert_eq!(
             (timing.int(r, "landed_steps"), timing.int(r, "guard_steps")),
             (0, 0),
             "timing row {r}"
         );
+        let list = [
+            timing.float(r, "list_rebuild_s"),
+            timing.float(r, "list_patch_s"),
+        ];
+        assert!(
+            list.iter().all(|&s| s >= 0.0) && list[0] + list[1] <= timing.float(r, "wall_s"),
+            "timing row {r}: {list:?}"
+        );
     }
+    let rebuilt: f64 = (0..timing.rows.len())
+        .map(|r| timing.float(r, "list_rebuild_s"))
+        .sum();
+    assert!(rebuilt > 0.0, "the list was built at least once");
 
     // lineage.csv
     let lineage = Csv::read(&out.join("lineage.csv"));
