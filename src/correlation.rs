@@ -148,15 +148,14 @@ const MAX_ITEMS: u64 = 1 << 12;
 
 /// [`correlation_on`] estimated from `draws` pairs of distinct cells drawn
 /// uniformly at random, with replacement: those closer than `radius` are
-/// binned as every pair is there. The draws are independent samples of the
-/// colony's pairs, so `C` in a bin is an unbiased estimate of the exact
-/// bin's mean of `σ_i σ_j`, with the standard error
+/// binned as [`correlation_on`] bins every pair. The draws are independent
+/// samples of the colony's pairs, so `C` in a bin is an unbiased estimate
+/// of the exact bin's mean of `σ_i σ_j`, with the standard error
 /// [`Correlation::sampling_stderr`], whatever the colony's domains. They
 /// come from `seed` in items of 65,536 draws or more (at most 4,096
 /// items), each with a stream of its own: the same counts for any number
-/// of threads. With `draws` at
-/// least the number of pairs, this is [`correlation_on`] (exact, and no
-/// more work).
+/// of threads. With `draws` at least the number of pairs, this is
+/// [`correlation_on`] (exact, and no more work).
 pub fn correlation_sampled(
     pos: &[DVec2],
     pop: &[u16],

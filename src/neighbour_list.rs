@@ -590,9 +590,8 @@ impl NeighbourList {
             })
             .collect();
         // Then one pass over the references, in ranges on the team, finds
-        // every reference near each of them (the pairs are sorted below,
-        // so their order is not kept): a pass per cell read all the
-        // references again for each.
+        // every reference near any of them (the pairs are sorted below, so
+        // their order is not kept), rather than a pass for each cell.
         let (r, rank) = (&self.reference, &self.rank);
         let starts = (0..n).step_by(PASS_CHUNK);
         let found = map_items(pool_for(pool, n), starts, |lo| {
