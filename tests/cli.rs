@@ -105,10 +105,15 @@ impl Csv {
             "{}: no newline at the end",
             path.display()
         );
+        Self::parse(&path.display().to_string(), &text)
+    }
+
+    /// The table in `text` (from `what`, for the messages).
+    fn parse(what: &str, text: &str) -> Self {
         let mut lines = text.lines();
         let header: Vec<String> = lines
             .next()
-            .unwrap_or_else(|| panic!("{}: empty", path.display()))
+            .unwrap_or_else(|| panic!("{what}: empty"))
             .split(',')
             .map(str::to_owned)
             .collect();
@@ -119,8 +124,7 @@ impl Csv {
             assert_eq!(
                 r.len(),
                 header.len(),
-                "{} row {}: {} fields under a header of {}",
-                path.display(),
+                "{what} row {}: {} fields under a header of {}",
                 k + 1,
                 r.len(),
                 header.len()
@@ -2195,21 +2199,18 @@ fn bench_reports_the_neighbour_lists_upkeep() {
     ]);
     assert_success(&o, "colony bench");
     let text = String::from_utf8(o.stdout).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |c: &str| header.iter().position(|h| *h == c).unwrap();
+    let table = Csv::parse("colony bench", &text);
     let mut rebuilt = 0;
-    for line in lines {
-        let r: Vec<&str> = line.split(',').collect();
-        let get = |c: &str| r[col(c)].parse::<f64>().unwrap();
+    for r in 0..table.rows.len() {
+        let get = |c: &str| table.float(r, c);
         let (rebuild, patch) = (get("rebuild_share"), get("patch_share"));
         assert!(
             rebuild >= 0.0 && patch >= 0.0 && rebuild + patch <= 1.0,
-            "{line}"
+            "{text}"
         );
-        assert_eq!(rebuild > 0.0, get("rebuilds") > 0.0, "{line}");
+        assert_eq!(rebuild > 0.0, get("rebuilds") > 0.0, "row {r}: {text}");
         if get("relisted") > 0.0 {
-            assert!(patch > 0.0, "{line}");
+            assert!(patch > 0.0, "row {r}: {text}");
         }
         rebuilt += usize::from(rebuild > 0.0);
     }
