@@ -194,7 +194,14 @@ impl PairBatch {
         let p0 = self.len;
         let n = second.len();
         assert!(first.len() == n && n <= BATCH - p0);
-        for t in 0..n {
+        #[allow(unused_mut)]
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if n >= GROUP && transposes() {
+            // SAFETY: the CPU supports AVX-512F (`transposes` checked it).
+            done = unsafe { transpose_groups(self, rods, first, second, &ahead) };
+        }
+        for t in done..n {
             if let Some(m) = ahead(t) {
                 crate::neighbours::prefetch(&rods[m as usize]);
             }
@@ -294,6 +301,121 @@ impl PairBatch {
     pub fn clear(&mut self) {
         self.len = 0;
     }
+}
+
+/// Pairs per group of [`transpose_groups`]: one AVX-512 register of `f64`.
+const GROUP: usize = 8;
+
+/// Whether [`PairBatch::push_run`] fills its lanes with the AVX-512
+/// transpose of [`transpose_groups`]: when the batch kernel runs with 8 lanes ([`vector_width`], so
+/// `COLONY_VECTOR_WIDTH` below 8 turns it off too).
+fn transposes() -> bool {
+    vector_width() == 8
+}
+
+// A rod is five `f64`s, in the order the transpose reads them.
+const _: () = {
+    assert!(std::mem::size_of::<Rod>() == 5 * std::mem::size_of::<f64>());
+    assert!(std::mem::offset_of!(Rod, c) == 0);
+    assert!(std::mem::offset_of!(Rod, u) == 16);
+    assert!(std::mem::offset_of!(Rod, h) == 32);
+};
+
+/// [`PairBatch::push_run`]'s copies for the whole groups of [`GROUP`]
+/// pairs at the start of the run: each side's eight rods loaded whole (a
+/// rod is five `f64`s) and transposed into the five coordinate lanes with
+/// nineteen shuffles, instead of forty scalar loads and stores per side.
+/// The kernel takes about 0.9× the time with it (BENCHMARKS.md, session
+/// 38); AVX-512 gathers, eight rods' coordinate per instruction, were no
+/// faster than the scalar copy. Returns how many pairs it pushed;
+/// [`PairBatch::push_run`] copies the rest and sets the length. The lanes
+/// hold the same bits as the scalar copy's.
+///
+/// # Safety
+/// The CPU must support AVX-512F; `first` and `second` must be of equal
+/// length, with room for them in the batch.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn transpose_groups(
+    batch: &mut PairBatch,
+    rods: &[Rod],
+    first: &[u32],
+    second: &[u32],
+    ahead: &impl Fn(usize) -> Option<u32>,
+) -> usize {
+    use std::arch::x86_64::{
+        __m512d, __m512i, _mm512_maskz_loadu_pd, _mm512_permutex2var_pd, _mm512_setzero_pd,
+        _mm512_storeu_pd, _mm512_unpackhi_pd, _mm512_unpacklo_pd,
+    };
+    let p0 = batch.len;
+    let groups = second.len() / GROUP;
+    assert!(first.len() == second.len() && p0 + groups * GROUP <= BATCH);
+    let lanes = |k: [i64; 8]| -> __m512i {
+        // SAFETY: eight i64 are the 512 bits of a __m512i.
+        unsafe { std::mem::transmute::<[i64; 8], __m512i>(k) }
+    };
+    let (pairs_lo, pairs_hi) = (
+        lanes([0, 1, 8, 9, 2, 3, 10, 11]),
+        lanes([4, 5, 12, 13, 4, 5, 12, 13]),
+    );
+    let (halves_lo, halves_hi) = (
+        lanes([0, 1, 2, 3, 8, 9, 10, 11]),
+        lanes([4, 5, 6, 7, 12, 13, 14, 15]),
+    );
+    let load = |i: u32| -> __m512d {
+        // Bounds-checked: the rod is inside `rods`.
+        let rod: *const Rod = &rods[i as usize];
+        // SAFETY: the mask reads the rod's five `f64`s only (a masked-off
+        // lane neither reads nor faults).
+        unsafe { _mm512_maskz_loadu_pd(0x1f, rod.cast::<f64>()) }
+    };
+    let store = |out: &mut [f64; BATCH], p: usize, v: __m512d| {
+        assert!(p + GROUP <= BATCH);
+        // SAFETY: lanes p..p + 8 lie inside the array.
+        unsafe { _mm512_storeu_pd(out.as_mut_ptr().add(p), v) }
+    };
+    for g in 0..groups {
+        let t0 = g * GROUP;
+        for t in t0..t0 + GROUP {
+            if let Some(m) = ahead(t) {
+                crate::neighbours::prefetch(&rods[m as usize]);
+            }
+        }
+        let p = p0 + t0;
+        batch.first[p..p + GROUP].copy_from_slice(&first[t0..t0 + GROUP]);
+        batch.second[p..p + GROUP].copy_from_slice(&second[t0..t0 + GROUP]);
+        for (out, index) in [
+            (&mut batch.a, &first[t0..t0 + GROUP]),
+            (&mut batch.b, &second[t0..t0 + GROUP]),
+        ] {
+            // Rod k as (cx, cy, ux, uy, h, 0, 0, 0). Unpacking two rods
+            // gives (cx, cx', ux, ux', h, h', 0, 0) and (cy, cy', uy, uy',
+            // 0, 0, 0, 0); two such pairs give the four rods' (cx, ux) and
+            // (cy, uy) halves and their h; two fours give the eight.
+            let mut lo = [_mm512_setzero_pd(); 4];
+            let mut hi = lo;
+            for m in 0..4 {
+                let (a, b) = (load(index[2 * m]), load(index[2 * m + 1]));
+                lo[m] = _mm512_unpacklo_pd(a, b);
+                hi[m] = _mm512_unpackhi_pd(a, b);
+            }
+            let four = |q: usize| {
+                let (a, b) = (lo[2 * q], lo[2 * q + 1]);
+                (
+                    _mm512_permutex2var_pd(a, pairs_lo, b),
+                    _mm512_permutex2var_pd(hi[2 * q], pairs_lo, hi[2 * q + 1]),
+                    _mm512_permutex2var_pd(a, pairs_hi, b),
+                )
+            };
+            let ((xu0, yu0, h0), (xu1, yu1, h1)) = (four(0), four(1));
+            store(&mut out.cx, p, _mm512_permutex2var_pd(xu0, halves_lo, xu1));
+            store(&mut out.ux, p, _mm512_permutex2var_pd(xu0, halves_hi, xu1));
+            store(&mut out.cy, p, _mm512_permutex2var_pd(yu0, halves_lo, yu1));
+            store(&mut out.uy, p, _mm512_permutex2var_pd(yu0, halves_hi, yu1));
+            store(&mut out.h, p, _mm512_permutex2var_pd(h0, halves_lo, h1));
+        }
+    }
+    groups * GROUP
 }
 
 /// Evaluates every lane, compiled for `width` lanes (at most
@@ -580,6 +702,69 @@ mod tests {
             rng.random_range(1.0..5.0)
         };
         Rod::new(c, theta, l, 1.0)
+    }
+
+    /// The lanes of one side, for comparing bits.
+    fn side_bits(lanes: &RodLanes, len: usize) -> Vec<[u64; 5]> {
+        (0..len)
+            .map(|p| {
+                [
+                    lanes.cx[p],
+                    lanes.cy[p],
+                    lanes.ux[p],
+                    lanes.uy[p],
+                    lanes.h[p],
+                ]
+                .map(f64::to_bits)
+            })
+            .collect()
+    }
+
+    /// `push_run` (whose whole groups of eight pairs the AVX-512 transpose
+    /// copies, on a machine that has it) fills the same lanes and indices,
+    /// bit for bit, as a `push` per pair, for runs of every length from
+    /// every starting length of the batch, and fetches ahead the rods it is
+    /// told to.
+    #[test]
+    fn a_run_of_pairs_fills_the_lanes_a_push_per_pair_fills() {
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        let rods: Vec<Rod> = (0..300).map(|_| random_rod(&mut rng)).collect();
+        let (mut runs, mut batch) = (PairBatch::default(), PairBatch::default());
+        let mut grouped = 0;
+        for round in 0..400 {
+            let start = rng.random_range(0..BATCH);
+            let n = rng.random_range(0..=BATCH - start);
+            let pick = |rng: &mut Pcg64Mcg| rng.random_range(0..rods.len() as u32);
+            // The pairs before the run, pushed one at a time into both.
+            for _ in 0..start {
+                let (i, j) = (pick(&mut rng), pick(&mut rng));
+                runs.push(&rods, i, j);
+                batch.push(&rods, i, j);
+            }
+            let first: Vec<u32> = (0..n).map(|_| pick(&mut rng)).collect();
+            // Runs of pairs share their first rod, as the list's do.
+            let first: Vec<u32> = first.iter().map(|&i| i - i % (1 + round % 4)).collect();
+            let second: Vec<u32> = (0..n).map(|_| pick(&mut rng)).collect();
+            let fetched = std::cell::Cell::new(0);
+            runs.push_run(&rods, &first, &second, |t| {
+                fetched.set(fetched.get() + 1);
+                (t % 3 == 0).then_some(second[t])
+            });
+            assert_eq!(fetched.get(), n, "one look ahead per pair");
+            for (&i, &j) in first.iter().zip(&second) {
+                batch.push(&rods, i, j);
+            }
+            let len = start + n;
+            assert_eq!(runs.len(), len);
+            assert_eq!(runs.first[..len], batch.first[..len]);
+            assert_eq!(runs.second[..len], batch.second[..len]);
+            assert_eq!(side_bits(&runs.a, len), side_bits(&batch.a, len));
+            assert_eq!(side_bits(&runs.b, len), side_bits(&batch.b, len));
+            grouped += usize::from(n >= GROUP);
+            runs.clear();
+            batch.clear();
+        }
+        assert!(grouped > 100, "only {grouped} runs had a whole group");
     }
 
     /// The list's criterion, lane by lane, equals the scalar closest points.
