@@ -1493,8 +1493,9 @@ fn population_rms(errors: &[f64], pop: &[u16]) -> f64 {
 ///
 /// `ρ` is by default a power iteration ([`PowerIteration`]) warm-started
 /// from its last eigenvector, redone every 25 accepted steps and after a
-/// rejection (then started from the rejected step's error, which an
-/// unstable mode dominates), with the RKC code's safety factor 1.2 and never
+/// rejection by more than twice the tolerance (then started from the
+/// rejected step's error, which an unstable mode dominates; see
+/// `SUSPECT_ERROR`), with the RKC code's safety factor 1.2 and never
 /// above the Gershgorin bound. On the droplet's colonies the bound is 8.4×
 /// the spectral radius, so the iteration needs ~2.9× fewer stages
 /// (BENCHMARKS.md).
@@ -1553,6 +1554,14 @@ pub struct AdaptiveRkc {
 const RHO_REFRESH: u32 = 25;
 /// Safety factor on the power-iteration estimate (the RKC code's 1.2).
 const RHO_SAFETY: f64 = 1.2;
+/// A rejected trial's error (relative to the tolerance) above which
+/// [`AdaptiveRkc`] estimates the spectral radius again before the retry:
+/// too few stages let a stiff mode grow by orders of magnitude, while the
+/// step control's overshoot lands just above 1. In the default droplet to
+/// 13,000 cells, 1,406 of 2,148 rejections were by at most 2×, and each
+/// estimate after one cost about ten evaluations, 4.5 % of the run's
+/// (BENCHMARKS.md, session 38).
+const SUSPECT_ERROR: f64 = 2.0;
 /// The largest move of the next step, as a fraction of the guard's limit,
 /// that [`AdaptiveRkc`] sizes it for (moves taken as proportional to the
 /// step).
@@ -1813,10 +1822,12 @@ impl Stepper for AdaptiveRkc {
             }
             // The spectral radius may have been too low: estimate it again,
             // once per step (the RKC code's `newspc`), from the rejected
-            // step's error, which an unstable mode dominates.
+            // step's error, which an unstable mode dominates; but not after
+            // the step control's overshoot (`SUSPECT_ERROR`).
             if !fresh_after_rejection
                 && self.estimate == SpectralEstimate::PowerIteration
                 && finite
+                && err > SUSPECT_ERROR
                 && self.est.len() == state.len()
             {
                 fresh_after_rejection = true;
@@ -2769,6 +2780,66 @@ mod tests {
         assert!(totals.steps > 200, "{totals:?}");
         assert!(totals.rejected <= 2, "{totals:?}");
         assert!(totals.max_move <= 1e-3, "{totals:?}");
+    }
+
+    /// After a rejected trial, adaptive-rkc1 estimates the spectral radius
+    /// again only when the error exceeded the tolerance by more than
+    /// `SUSPECT_ERROR` (as too few stages would make it), not after an
+    /// overshoot of the step control.
+    #[test]
+    fn the_spectral_radius_is_estimated_again_only_after_a_suspect_rejection() {
+        let physics = Physics::default();
+        let law = ContactLaw::new(physics.width, physics.stiffness);
+        let one_step = |stepper: &mut AdaptiveRkc, state: &mut CellState| {
+            let mut grid = crate::neighbours::NeighbourGrid::default();
+            grid.rebuild(state, 1.0).unwrap();
+            let mut forces = ContactForces::default();
+            forces.compute(&grid, &law, None);
+            let mut dynamics = Dynamics::new(&physics, &law, None, &forces);
+            stepper.step(state, &mut dynamics, f64::INFINITY).unwrap()
+        };
+        let mut state = relax(&mut ForwardEuler { dt: 1.0 }, 1.0, 0.0);
+        let tolerance = 1e-6;
+        let mut stepper =
+            AdaptiveRkc::new(tolerance, 1e-4, 1e-12, 10.0).with_order(RkcOrder::First);
+        for _ in 0..5 {
+            one_step(&mut stepper, &mut state);
+        }
+        let age = stepper.rho_age.expect("estimated");
+        assert!((1..RHO_REFRESH - 1).contains(&age), "age {age}");
+        // The error of a trial of `h` relative to the tolerance: the same
+        // trial, accepted under a tolerance 10⁶ times looser.
+        let error_of = |h: f64| {
+            let (mut loose, mut at) = (stepper.clone(), state.clone());
+            (loose.tolerance, loose.dt) = (tolerance * 1e6, h);
+            let report = one_step(&mut loose, &mut at);
+            assert_eq!((report.rejected, report.dt), (0, h));
+            loose.last_error * 1e6
+        };
+        let steps: Vec<(f64, f64)> = (0..60)
+            .map(|k| stepper.dt * 1.15f64.powi(k))
+            .map(|h| (h, error_of(h)))
+            .collect();
+        let find = |lo: f64, hi: f64| {
+            let found = steps.iter().find(|&&(_, e)| e > lo && e < hi);
+            found
+                .unwrap_or_else(|| panic!("no trial with error in ({lo}, {hi}): {steps:?}"))
+                .0
+        };
+        let trial = |h: f64| {
+            let (mut tried, mut at) = (stepper.clone(), state.clone());
+            tried.dt = h;
+            let report = one_step(&mut tried, &mut at);
+            assert!(report.rejected >= 1, "a trial of {h} was accepted");
+            tried
+        };
+        // An overshoot: no new estimate, the same radius.
+        let overshot = trial(find(1.1, 0.9 * SUSPECT_ERROR));
+        assert_eq!(overshot.rho_age, Some(age + 1));
+        assert_eq!(overshot.rho.to_bits(), stepper.rho.to_bits());
+        // Far over: estimated again before the retry, which was accepted.
+        let suspect = trial(find(3.0 * SUSPECT_ERROR, f64::INFINITY));
+        assert_eq!(suspect.rho_age, Some(1));
     }
 
     #[test]
