@@ -304,11 +304,14 @@ impl PairBatch {
 }
 
 /// Pairs per group of [`transpose_groups`]: one AVX-512 register of `f64`.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 const GROUP: usize = 8;
 
 /// Whether [`PairBatch::push_run`] fills its lanes with the AVX-512
-/// transpose of [`transpose_groups`]: when the batch kernel runs with 8 lanes ([`vector_width`], so
-/// `COLONY_VECTOR_WIDTH` below 8 turns it off too).
+/// transpose of [`transpose_groups`]: when the batch kernel runs with 8
+/// lanes ([`vector_width`], so `COLONY_VECTOR_WIDTH` below 8 turns it off
+/// too).
+#[cfg(target_arch = "x86_64")]
 fn transposes() -> bool {
     vector_width() == 8
 }
